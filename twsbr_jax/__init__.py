@@ -1,0 +1,54 @@
+"""twsbr-jax: a differentiable JAX simulator of a two-wheeled self-balancing robot and of the
+robust nominal-model controller of Cuong & Co (2024)."""
+
+import os as _os
+import sys as _sys
+
+# XLA runs one host device on one core; expose one device per core so that sharded Monte Carlo
+# uses the whole machine without the user knowing the flag. Only possible before jax is imported,
+# and never overrides a user's own setting.
+if "jax" not in _sys.modules and "xla_force_host_platform_device_count" not in _os.environ.get("XLA_FLAGS", ""):
+    _os.environ["XLA_FLAGS"] = (
+        _os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_os.cpu_count() or 1}"
+    ).strip()
+
+from .params import Params, PRESETS, field_names, validity_mask, unchecked  # noqa: E402
+from .dynamics import (  # noqa: E402
+    accelerations,
+    mass_matrix,
+    coriolis_matrix,
+    gravity_vector,
+    bias_forces,
+    input_matrix,
+    friction_forces,
+    energy,
+)
+from .integrators import State, rk4, semi_implicit_euler, state_derivative  # noqa: E402
+from .references import SetPoint, Figure8, Line, Turn, lean_angle  # noqa: E402
+from .disturbances import Disturbance  # noqa: E402
+from .controller import (  # noqa: E402
+    Gains,
+    ControllerConfig,
+    ControllerParams,
+    make_controller,
+    critical_c,
+    sigma_gain,
+    load_gains,
+    save_gains,
+    lqr_gain,
+    upright_linearization,
+)
+from .rollout import (  # noqa: E402
+    RolloutConfig,
+    rollout,
+    simulate,
+    summarize,
+    initial_state,
+    OK,
+    FELL,
+    NONFINITE,
+    INVALID,
+    STATUS_NAMES,
+)
+
+__version__ = "0.1.0"

@@ -1,0 +1,167 @@
+"""References: pure functions of time, with derivatives from nested `jax.jvp`.
+
+Each reference gives the flat outputs heading theta_d(t) and forward speed v_d(t); the rolled
+distance s_d and the planar position (X_d, Y_d) are integrated alongside in the rollout (no
+closed form for the figure eight's arc length). An optional tilt set-point (fully-actuated mode
+only) comes from `tilt(t)`. The underactuated controller adds the lean feed-forward alpha_d(t)
+computed from the nominal model (`lean_angle`).
+
+References are NamedTuples: their numbers are pytree leaves (they can be batched or traced);
+the class picks the formula.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+def time_derivatives(f, t, order: int):
+    """[f(t), f'(t), ..., f^(order)(t)] for a scalar t, by nested forward mode."""
+    out = [f(t)]
+    g = f
+    for _ in range(order):
+        g = (lambda h: (lambda tt: jax.jvp(h, (tt,), (jnp.ones_like(tt),))[1]))(g)
+        out.append(g(t))
+    return out
+
+
+def min_jerk(tau):
+    """Minimum-jerk blend 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1], clamped outside."""
+    u = jnp.clip(tau, 0.0, 1.0)
+    return u**3 * (10 - 15 * u + 6 * u**2)
+
+
+class SetPoint(NamedTuple):
+    """Set-point (paper scenarios 1 and 2), blended from the start values by minimum jerk.
+
+    heading [rad], distance [m], tilt [rad] (non-zero only in fully-actuated mode),
+    blend_time [s] over which the step is smoothed (a raw step gives absurd torques).
+    """
+
+    heading: float = 0.0
+    distance: float = 0.0
+    tilt: float = 0.0
+    blend_time: float = 4.0
+
+    def flat(self, t):
+        b = min_jerk(t / self.blend_time)
+        # v_d is the derivative of the blended distance; written out so s_d integrates exactly.
+        return self.heading * b, self.distance * _min_jerk_rate(t, self.blend_time)
+
+    def tilt_at(self, t):
+        return self.tilt * min_jerk(t / self.blend_time)
+
+    def start(self):
+        return 0.0, 0.0
+
+
+def _min_jerk_rate(t, T):
+    u = jnp.clip(t / T, 0.0, 1.0)
+    return 30 * u**2 * (1 - u) ** 2 / T
+
+
+class Figure8(NamedTuple):
+    """Lemniscate X = A sin(W t), Y = (A/2) sin(2 W t), W = 2 pi / period.
+
+    amplitude [m], period [s] of one lap. Heading by differential flatness, on a branch that
+    never wraps: the heading of this curve spans [-5pi/4, pi/4], so it is measured from -pi/2.
+    """
+
+    amplitude: float = 1.0
+    period: float = 20.0
+
+    def _xy_rate(self, t):
+        w = 2 * jnp.pi / self.period
+        return self.amplitude * w * jnp.cos(w * t), self.amplitude * w * jnp.cos(2 * w * t)
+
+    def flat(self, t):
+        xd, yd = self._xy_rate(t)
+        theta = -jnp.pi / 2 + jnp.arctan2(xd, -yd)
+        return theta, jnp.sqrt(xd**2 + yd**2)
+
+    def tilt_at(self, t):
+        return jnp.zeros_like(t)
+
+    def start(self):
+        return 0.0, 0.0
+
+
+class Line(NamedTuple):
+    """Straight line at constant speed [m/s] along heading [rad], started at speed."""
+
+    speed: float = 0.5
+    heading: float = 0.0
+
+    def flat(self, t):
+        return self.heading + 0 * t, self.speed + 0 * t
+
+    def tilt_at(self, t):
+        return jnp.zeros_like(t)
+
+    def start(self):
+        return 0.0, 0.0
+
+
+def Turn(angle: float = jnp.pi / 2, blend_time: float = 3.0) -> SetPoint:
+    """Turn on the spot by `angle` [rad] (default 90 degrees)."""
+    return SetPoint(heading=angle, distance=0.0, tilt=0.0, blend_time=blend_time)
+
+
+REFERENCE_PARAMS = {
+    SetPoint: ("heading", "distance", "tilt", "blend_time"),
+    Figure8: ("amplitude", "period"),
+    Line: ("speed", "heading"),
+}
+
+
+class RefSample(NamedTuple):
+    """The reference at one instant, as the controller sees it (all scalars)."""
+
+    theta: jax.Array
+    omega: jax.Array
+    omega_dot: jax.Array
+    s: jax.Array
+    v: jax.Array
+    v_dot: jax.Array
+    alpha: jax.Array
+    alpha_dot: jax.Array
+    alpha_ddot: jax.Array
+    X: jax.Array
+    Y: jax.Array
+
+
+def flat_derivatives(ref, t, order: int = 2):
+    """([theta, omega, omega_dot, ...], [v, v_dot, v_ddot, ...]) up to `order` derivatives."""
+    derivs = time_derivatives(lambda tt: jnp.stack(ref.flat(tt)), t, order)
+    return [d[0] for d in derivs], [d[1] for d in derivs]
+
+
+def lean_angle(p, accel, omega, iterations: int = 3):
+    """Quasi-static lean alpha_d that lets an underactuated robot accelerate at `accel` [m/s^2]
+    while turning at `omega` [rad/s] (CONTROL.md, lean feed-forward).
+
+    Solves (rho r m22 + M l cos a) accel + rho r h2 + h3 = 0 with alpha_dot = 0 (rho = 1 when
+    the motors react on the body, else 0) by Newton's method from the small-angle solution.
+    Differentiable; a fixed number of iterations keeps it a static program.
+    """
+    M, l, g, r = p.body_mass, p.com_height, p.gravity, p.wheel_radius
+    rho = 1.0 if p.body_reaction else 0.0
+    m22 = M + 2 * p.wheel_mass + 2 * p.wheel_inertia_axle / r**2
+    J = p.body_inertia_roll - p.body_inertia_yaw + M * l**2
+    w2 = omega**2
+
+    def f(a):
+        sa, ca = jnp.sin(a), jnp.cos(a)
+        return (rho * r * m22 + M * l * ca) * accel - rho * r * M * l * sa * w2 - sa * (M * g * l + w2 * J * ca)
+
+    def df(a):
+        sa, ca = jnp.sin(a), jnp.cos(a)
+        return -M * l * sa * accel - rho * r * M * l * ca * w2 - ca * (M * g * l) - w2 * J * (ca**2 - sa**2)
+
+    a = (rho * r * m22 + M * l) * accel / (M * g * l + rho * r * M * l * w2 + w2 * J)
+    for _ in range(iterations):
+        a = a - f(a) / df(a)
+    return a
