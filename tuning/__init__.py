@@ -1,0 +1,1 @@
+"""Gradient-based gain tuning on the public twsbr_jax API."""
