@@ -153,8 +153,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twsbr", description="Two-wheeled self-balancing robot simulator and tuner (JAX)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module, help_text) in SUBCOMMANDS.items():
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as e:  # a subcommand whose module is not built yet
+            if e.name != module:
+                raise
+            continue
         sp = sub.add_parser(name, help=help_text, description=help_text)
-        mod = importlib.import_module(module)
         mod.add_arguments(sp)
         sp.set_defaults(_module=mod)
     return parser
