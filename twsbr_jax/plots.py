@@ -1,0 +1,88 @@
+"""Figures of one run, for a report: path, tilt, heading, distance, torques, sliding
+variables, position error. Headless (Agg); every axis labelled with units."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from .io import _atomic  # noqa: E402
+
+
+def save_figure(fig, path) -> None:
+    """Write a figure atomically (never a half-written PNG) and close it."""
+    _atomic(path, lambda f: fig.savefig(f, format="png", dpi=110, bbox_inches="tight"))
+    plt.close(fig)
+
+
+def plot_run(traj: dict, out_dir, title: str = "", mode: str = "underactuated") -> list[Path]:
+    """Write the standard figures of one trajectory (see `rollout.trajectory_arrays`).
+
+    Returns the paths written.
+    """
+    out_dir = Path(out_dir)
+    t, st, ref = traj["t"], traj["state"], traj["reference"]
+    tq, sl, err = traj["torque"], traj["sliding"], traj["position_error"]
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="reference")
+    ax.plot(st[:, 0], st[:, 1], "C0", lw=1.2, label="robot")
+    ax.plot(st[0, 0], st[0, 1], "go", label="start")
+    ax.set_xlabel("X [m]")
+    ax.set_ylabel("Y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{title}: path in the plane" if title else "path in the plane")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    paths.append(out_dir / "path_xy.png")
+    save_figure(fig, paths[-1])
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    axes[0].plot(t, st[:, 4], "C0", label="tilt alpha")
+    axes[0].plot(t, ref[:, 4], "k--", lw=1, label="alpha_d (lean feed-forward / set-point)")
+    axes[0].set_ylabel("tilt [rad]")
+    axes[1].plot(t, st[:, 2], "C0", label="heading theta")
+    axes[1].plot(t, ref[:, 2], "k--", lw=1, label="theta_d")
+    axes[1].set_ylabel("heading [rad]")
+    axes[2].plot(t, st[:, 3], "C0", label="distance s")
+    axes[2].plot(t, ref[:, 3], "k--", lw=1, label="s_d")
+    axes[2].set_ylabel("distance [m]")
+    axes[2].set_xlabel("time [s]")
+    for a in axes:
+        a.legend(loc="best", fontsize=8)
+        a.grid(alpha=0.3)
+    axes[0].set_title(f"{title}: states against reference" if title else "states against reference")
+    paths.append(out_dir / "states.png")
+    save_figure(fig, paths[-1])
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    if mode == "fully-actuated":
+        for i, name in enumerate(["yaw torque [N m]", "forward force [N]", "pitch torque [N m]"]):
+            axes[0].plot(t, tq[:, i], label=name)
+        axes[0].set_ylabel("generalized force")
+    else:
+        axes[0].plot(t, tq[:, 0], label="tau_R (right)")
+        axes[0].plot(t, tq[:, 1], label="tau_L (left)")
+        axes[0].set_ylabel("wheel torque [N m]")
+    axes[1].plot(t, sl[:, 0], label="r_theta [rad/s]")
+    if mode == "fully-actuated":
+        axes[1].plot(t, sl[:, 1], label="r_s [m/s]")
+        axes[1].plot(t, sl[:, 2], label="r_alpha [rad/s]")
+    else:
+        axes[1].plot(t, sl[:, 3], label="sigma = r_alpha + c r_s")
+    axes[1].set_ylabel("sliding variable")
+    axes[2].plot(t, err * 1e3, "C3", label="|(X, Y) - (X_d, Y_d)|")
+    axes[2].set_ylabel("position error [mm]")
+    axes[2].set_xlabel("time [s]")
+    for a in axes:
+        a.legend(loc="best", fontsize=8)
+        a.grid(alpha=0.3)
+    axes[0].set_title(f"{title}: inputs, sliding variables, error" if title else "inputs, sliding variables, error")
+    paths.append(out_dir / "control.png")
+    save_figure(fig, paths[-1])
+    return paths

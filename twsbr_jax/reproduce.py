@@ -1,0 +1,124 @@
+"""`twsbr reproduce`: the paper's scenarios, run on this model, claim against result."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+
+from . import cli
+
+# Each case: (directory, title, paper's claim, scenario, simulate() keyword overrides,
+#             plant overrides as relative factors, disturbance name)
+_MISMATCH_UP = {"body_mass": 1.2, "wheel_mass": 1.2, "com_height": 1.2, "body_inertia_pitch": 1.2,
+                "body_inertia_yaw": 1.2, "body_inertia_roll": 1.2, "wheel_inertia_axle": 1.2}
+_MISMATCH_DOWN = {k: 0.8 for k in _MISMATCH_UP}
+
+CASES = [
+    ("scenario1", "Scenario 1: set values zero, 0.1 rad start",
+     "state variables return to the reference", "setpoint", {}, {}, "none"),
+    ("scenario2", "Scenario 2: heading 3.14 rad, 1 m forward",
+     "state variables return to the reference", "setpoint-nonzero", {}, {}, "none"),
+    ("scenario2_tilt_fa", "Scenario 2 with tilt set-point 1.57 rad (fully-actuated idealization)",
+     "tilt follows 1.57 rad (only possible with a pitch actuator)", "setpoint-nonzero",
+     {"mode": "fully-actuated", "ref": {"tilt": 1.57}, "fall_angle": 2.0}, {}, "none"),
+    ("figure8", "Figure eight, nominal plant",
+     "position error within +-2 mm", "figure8", {}, {}, "none"),
+    ("figure8_fa", "Figure eight, fully-actuated idealization",
+     "position error within +-2 mm", "figure8", {"mode": "fully-actuated"}, {}, "none"),
+    ("figure8_sine", "Figure eight with a sinusoidal disturbance",
+     "stable under external disturbances", "figure8", {}, {}, "sine"),
+    ("figure8_plus20", "Figure eight, plant +20 % (masses, inertias, l)",
+     "stable under parameter uncertainty", "figure8", {}, _MISMATCH_UP, "none"),
+    ("figure8_minus20", "Figure eight, plant -20 % (masses, inertias, l)",
+     "stable under parameter uncertainty", "figure8", {}, _MISMATCH_DOWN, "none"),
+]
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="report", help="output directory (created if missing)")
+    p.add_argument("--gains", default="default", help="default | tuned | FILE.json")
+
+
+def run_cases(gains_spec: str = "default", out: Path | None = None, cases=CASES):
+    """Run the cases; returns a list of row dicts (and writes figures when `out` is given)."""
+    from .disturbances import named
+    from .params import Params
+    from .plots import plot_run
+    from .rollout import simulate
+    from .scenarios import scenario
+
+    nominal = Params.paper()
+    rows = []
+    for key, title, claim, scen_name, kw, factors, dist in cases:
+        kw = dict(kw)
+        mode = kw.pop("mode", "underactuated")
+        fall_angle = kw.pop("fall_angle", 1.0)  # lying flat is the goal of the 1.57 rad case
+        scen = scenario(scen_name, kw.pop("ref", None))
+        plant = nominal.replace(**{k: getattr(nominal, k) * f for k, f in factors.items()}) if factors else nominal
+        gains = cli.resolve_gains(gains_spec, nominal, mode)
+        res = simulate(plant, scen.reference, nominal=nominal, gains=gains, mode=mode,
+                       disturbance=named(dist), duration=scen.duration, alpha0=scen.alpha0,
+                       save_every=10, fall_angle=fall_angle, dtype=jnp.float32)
+        m = res.metrics
+        if out is not None:
+            plot_run(res.trajectory, out / key, title=title, mode=mode)
+        rows.append(dict(key=key, title=title, claim=claim, mode=mode, metrics=m,
+                         tilt_d=float(getattr(scen.reference, "tilt", 0.0))))
+    return rows
+
+
+def _result_text(row) -> str:
+    m = row["metrics"]
+    if bool(m["fell"]):
+        return "**fell**"
+    if row["key"].startswith("figure8"):
+        return (f"max error after 5 s {float(m['max_position_error_after_settle_m']) * 1e3:.2f} mm "
+                f"(rms {float(m['rms_position_error_after_settle_m']) * 1e3:.2f} mm)")
+    return (f"final heading error {abs(float(m['final_heading_error_rad'])):.1e} rad, distance "
+            f"{abs(float(m['final_distance_error_m'])) * 1e3:.2f} mm, tilt "
+            f"{abs(float(m['final_tilt_rad']) - row['tilt_d']):.1e} rad")
+
+
+def markdown_table(rows) -> str:
+    lines = ["| case | mode | the paper claims | this model gives | max abs torque |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['title']} | {r['mode']} | {r['claim']} | {_result_text(r)} | "
+                     f"{float(r['metrics']['max_abs_torque_Nm']):.2f} N m |")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from .io import _atomic
+
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    try:
+        rows = run_cases(args.gains, out)
+    except ValueError as e:
+        raise cli.UserError(str(e)) from None
+    table = markdown_table(rows)
+    figs = "\n\n".join(
+        f"### {r['title']}\n\n![path]({r['key']}/path_xy.png) ![states]({r['key']}/states.png)\n\n"
+        f"![control]({r['key']}/control.png)" for r in rows)
+    report = f"""# twsbr-jax: reproduction of Cuong & Co (2024)
+
+Paper preset (Table 2, with the documented assumptions), underactuated controller with lean
+feed-forward unless stated, `{args.gains}` gains, RK4 at dt = 1 ms, float32. The controller's
+nominal model is always the nominal paper preset; in the mismatch cases only the plant changes.
+The paper's scenario 2 also sets the tilt to 1.57 rad: an underactuated robot cannot hold a
+constant non-zero tilt, so that case only runs in the fully-actuated idealization (and
+`twsbr simulate --scenario setpoint-nonzero --ref-param tilt=1.57` rejects it in underactuated mode).
+
+{table}
+
+Wall time: {time.perf_counter() - t0:.1f} s.
+
+{figs}
+"""
+    _atomic(out / "report.md", lambda f: f.write(report.encode()))
+    print(table)
+    print(f"wrote {out / 'report.md'}")
+    return 0
