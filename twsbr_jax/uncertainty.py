@@ -1,0 +1,373 @@
+"""Uncertainty specification and per-sample sampling for Monte Carlo studies.
+
+A study draws, for every sample id, one uncertain robot: plant parameters spread around the
+plant (the controller keeps its nominal model), optionally randomized disturbances (sine
+amplitude, frequency and phase, push size, time and duration, sensor-noise level and seed) and
+a randomized initial state.
+
+Reproducibility contract: sample `i` of seed `s` uses the key `fold_in(key(s), i)` and nothing
+else, and each uncertain quantity folds in its own fixed stream number, so sample `i` is the same
+robot whatever the sample count, the chunk size, the device count, and whatever other quantities
+are uncertain.
+
+Spec (`UncertaintySpec`, hashable: it is part of the compiled program):
+
+- params: per Params field a `Spread`: `value = nominal * (1 + rel * z) + abs * z` with
+  z ~ U(-1, 1) ("uniform": rel is the relative half-width) or z ~ N(0, 1) ("normal": rel is the
+  relative standard deviation), then clipped to valid values: a field that must be > 0 is kept
+  >= `POSITIVE_FLOOR` x its nominal, a field that must be >= 0 is kept >= 0. An infinite nominal
+  (no torque limit) stays infinite.
+- disturbance: uniform ranges (lo, hi) for the scalar disturbance fields, and scale ranges for
+  the sine amplitude vector and the sensor-noise std vector of the base disturbance.
+- initial: per State field an absolute `Spread` added to the nominal initial state.
+
+`--uncertainty 0.2` is `UncertaintySpec.default(0.2)`: +-20 % uniform on masses, inertias,
+lengths and motor friction (not on gravity or the torque limit). A TOML file gives anything
+finer (`load_spec`); see `TOML_EXAMPLE`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .disturbances import Disturbance
+from .integrators import State
+from .params import Params, field_names, unchecked
+from .params import _NON_NEGATIVE, _POSITIVE
+
+DISTRIBUTIONS = ("uniform", "normal")
+
+MASSES = ("body_mass", "wheel_mass")
+INERTIAS = (
+    "body_inertia_roll",
+    "body_inertia_pitch",
+    "body_inertia_yaw",
+    "wheel_inertia_axle",
+    "wheel_inertia_diameter",
+)
+LENGTHS = ("wheel_radius", "track", "com_height")
+FRICTION = ("motor_friction",)
+DEFAULT_FIELDS = MASSES + INERTIAS + LENGTHS + FRICTION
+
+# A clipped positive parameter stays at least this fraction of its nominal: a robot with a
+# 0.1 %-scale wheel is not a robot, and 0 would be invalid.
+POSITIVE_FLOOR = 1e-3
+
+# Scalar disturbance fields that can take a uniform range (lo, hi), and the vector fields that
+# take a scale range on the base disturbance's vector.
+DIST_RANGES = ("sine_frequency", "sine_phase", "push_torque", "push_time", "push_duration")
+DIST_SCALES = ("sine_amplitude_scale", "noise_scale")
+
+# Stream numbers folded into a sample's key, fixed forever (changing one changes every draw of
+# that quantity). Params fields use their index in field_names().
+_STREAM_DIST = {name: 100 + i for i, name in enumerate(DIST_RANGES + DIST_SCALES)}
+_STREAM_NOISE_SEED = 150
+_STREAM_INITIAL = {name: 200 + i for i, name in enumerate(State._fields)}
+
+TOML_EXAMPLE = """\
+# twsbr montecarlo --uncertainty-file spec.toml
+uncertainty = 0.2                  # optional: +-20 % uniform on the default fields (else --uncertainty)
+
+[params]                           # override or add fields (0 removes one)
+body_mass = 0.3                    # +-30 % uniform
+com_height = { rel = 0.1, dist = "normal" }   # 10 % standard deviation, clipped to > 0
+motor_friction = { abs = 1e-3 }    # +-1e-3 N m s/rad around the nominal (clipped to >= 0)
+
+[disturbance]                      # randomizes the --disturbance base; absent: as the base
+push_torque = [-3.0, 3.0]          # N m, uniform
+push_time = [1.0, 4.0]             # s
+push_duration = 0.1                # a single number is a fixed value
+sine_amplitude = [0.05, 0.5, 0.2]  # fixed base vector ...
+sine_amplitude_scale = [0.0, 1.0]  # ... scaled per sample by U(0, 1)
+sine_phase = [0.0, 6.283185]       # rad
+noise_std = [1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2]   # sensor noise, per state entry
+noise_scale = [0.5, 2.0]
+
+[initial]                          # absolute spreads added to the initial state
+alpha = 0.05                       # rad, +-0.05 uniform
+alpha_dot = { abs = 0.1, dist = "normal" }
+"""
+
+
+@dataclasses.dataclass(frozen=True)
+class Spread:
+    """One uncertain scalar: value = center * (1 + rel * z) + abs * z.
+
+    dist: "uniform" (z ~ U(-1, 1)) or "normal" (z ~ N(0, 1)); rel: relative half-width or std
+    (params only); abs: absolute half-width or std, in the quantity's unit.
+    """
+
+    dist: str = "uniform"
+    rel: float = 0.0
+    abs: float = 0.0
+
+    def __post_init__(self):
+        if self.dist not in DISTRIBUTIONS:
+            raise ValueError(f"unknown distribution {self.dist!r}; choose one of {list(DISTRIBUTIONS)}")
+        for name in ("rel", "abs"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"spread {name}={v!r} must be a finite number >= 0")
+        object.__setattr__(self, "rel", float(self.rel))
+        object.__setattr__(self, "abs", float(self.abs))
+
+    @property
+    def is_zero(self) -> bool:
+        return self.rel == 0.0 and self.abs == 0.0
+
+
+def _range(name, v) -> tuple[float, float]:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = (v, v)
+    if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)):
+        raise ValueError(f"disturbance {name} must be a number or a range [lo, hi], got {v!r}")
+    lo, hi = float(v[0]), float(v[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise ValueError(f"disturbance {name} range [{lo}, {hi}] must be finite with lo <= hi")
+    return lo, hi
+
+
+@dataclasses.dataclass(frozen=True)
+class UncertaintySpec:
+    """What is uncertain in a study (hashable; see the module docstring).
+
+    Attributes:
+        params: ((field, Spread), ...) over Params fields.
+        disturbance_ranges: ((field, (lo, hi)), ...) uniform draws of scalar Disturbance fields,
+            or scale ranges "sine_amplitude_scale" / "noise_scale" of the base vectors.
+        disturbance_base: ((field, value), ...) fixed replacements of the base disturbance
+            (vectors as tuples) applied before randomization.
+        initial: ((State field, Spread), ...) absolute spreads on the initial state.
+    """
+
+    params: tuple = ()
+    disturbance_ranges: tuple = ()
+    disturbance_base: tuple = ()
+    initial: tuple = ()
+
+    def __post_init__(self):
+        pf = set(field_names())
+        for name, sp in self.params:
+            if name not in pf:
+                raise ValueError(f"unknown Params field {name!r} in the uncertainty spec; fields are {list(field_names())}")
+            if not isinstance(sp, Spread):
+                raise ValueError(f"spread of {name!r} must be a Spread, got {sp!r}")
+        for name, _ in self.disturbance_ranges:
+            if name not in DIST_RANGES + DIST_SCALES:
+                raise ValueError(
+                    f"unknown disturbance range {name!r}; allowed: {list(DIST_RANGES + DIST_SCALES)}"
+                )
+        for name, sp in self.initial:
+            if name not in State._fields:
+                raise ValueError(f"unknown initial-state field {name!r}; fields are {list(State._fields)}")
+            if sp.rel:
+                raise ValueError(f"initial {name}: only absolute spreads (abs=) make sense for a state")
+        object.__setattr__(self, "params", tuple(sorted((n, s) for n, s in self.params if not s.is_zero)))
+        object.__setattr__(self, "initial", tuple(sorted((n, s) for n, s in self.initial if not s.is_zero)))
+        object.__setattr__(self, "disturbance_ranges", tuple(sorted(self.disturbance_ranges)))
+        object.__setattr__(self, "disturbance_base", tuple(sorted(self.disturbance_base)))
+
+    # ------------------------------------------------------------- constructors
+    @classmethod
+    def default(cls, fraction: float = 0.2) -> "UncertaintySpec":
+        """+-fraction uniform (relative) on masses, inertias, lengths and motor friction."""
+        if not (isinstance(fraction, (int, float)) and math.isfinite(fraction) and fraction >= 0):
+            raise ValueError(f"uncertainty fraction {fraction!r} must be a finite number >= 0")
+        return cls(params=tuple((f, Spread("uniform", rel=float(fraction))) for f in DEFAULT_FIELDS))
+
+    @classmethod
+    def from_dict(cls, d: dict, fraction: float = 0.2) -> "UncertaintySpec":
+        """From the TOML structure (see TOML_EXAMPLE); `fraction` is the default spread unless
+        the dict sets `uncertainty`."""
+        d = dict(d)
+        extra = set(d) - {"uncertainty", "params", "disturbance", "initial"}
+        if extra:
+            raise ValueError(f"unknown uncertainty-file key(s) {sorted(extra)}; allowed: uncertainty, params, disturbance, initial")
+        fraction = d.get("uncertainty", fraction)
+        if isinstance(fraction, bool) or not isinstance(fraction, (int, float)):
+            raise ValueError(f"uncertainty = {fraction!r} must be a number")
+        params = dict(cls.default(float(fraction)).params)
+        for name, v in _table(d, "params").items():
+            params[name] = _spread(f"params.{name}", v)
+        ranges, base = {}, {}
+        for name, v in _table(d, "disturbance").items():
+            if name in DIST_RANGES + DIST_SCALES:
+                lo, hi = _range(name, v)
+                if name in DIST_RANGES and lo == hi:
+                    base[name] = lo
+                else:
+                    ranges[name] = (lo, hi)
+                if name in ("push_duration", "sine_frequency") and lo < 0:
+                    raise ValueError(f"disturbance {name} must be >= 0, got {lo}")
+                if name in DIST_SCALES and lo < 0:
+                    raise ValueError(f"disturbance {name} must be >= 0, got {lo}")
+            elif name in ("sine_amplitude", "noise_std"):
+                n = 3 if name == "sine_amplitude" else 8
+                if not (isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) for x in v)):
+                    raise ValueError(f"disturbance {name} must be a list of {n} numbers, got {v!r}")
+                if name == "noise_std" and any(x < 0 for x in v):
+                    raise ValueError(f"disturbance noise_std must be >= 0, got {v!r}")
+                base[name] = tuple(float(x) for x in v)
+            else:
+                raise ValueError(
+                    f"unknown disturbance key {name!r}; allowed: "
+                    f"{list(DIST_RANGES + DIST_SCALES + ('sine_amplitude', 'noise_std'))}"
+                )
+        initial = {}
+        for name, v in _table(d, "initial").items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = {"abs": v}
+            initial[name] = _spread(f"initial.{name}", v)
+        return cls(
+            params=tuple(params.items()),
+            disturbance_ranges=tuple(ranges.items()),
+            disturbance_base=tuple(base.items()),
+            initial=tuple(initial.items()),
+        )
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def param_fields(self) -> tuple[str, ...]:
+        """Params fields that are uncertain (sorted)."""
+        return tuple(n for n, _ in self.params)
+
+    def base_disturbance(self, base: Disturbance) -> Disturbance:
+        """The base disturbance with the spec's fixed replacements."""
+        return base._replace(**dict(self.disturbance_base)) if self.disturbance_base else base
+
+    @property
+    def randomized_outputs(self) -> tuple[str, ...]:
+        """Names of the non-Params sampled quantities reported per sample."""
+        return tuple(f"disturbance_{n}" for n, _ in self.disturbance_ranges) + tuple(
+            f"initial_{n}" for n, _ in self.initial
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "params": {n: dataclasses.asdict(s) for n, s in self.params},
+            "disturbance_ranges": {n: list(r) for n, r in self.disturbance_ranges},
+            "disturbance_base": {n: (list(v) if isinstance(v, tuple) else v) for n, v in self.disturbance_base},
+            "initial": {n: dataclasses.asdict(s) for n, s in self.initial},
+        }
+
+
+def _table(d, key) -> dict:
+    t = d.get(key, {})
+    if not isinstance(t, dict):
+        raise ValueError(f"[{key}] must be a table, got {t!r}")
+    return t
+
+
+def _spread(where: str, v) -> Spread:
+    if isinstance(v, bool):
+        raise ValueError(f"{where} = {v!r} must be a number or a table {{rel=, abs=, dist=}}")
+    if isinstance(v, (int, float)):
+        return Spread("uniform", rel=float(v))
+    if not isinstance(v, dict):
+        raise ValueError(f"{where} = {v!r} must be a number or a table {{rel=, abs=, dist=}}")
+    extra = set(v) - {"rel", "abs", "dist"}
+    if extra:
+        raise ValueError(f"{where}: unknown key(s) {sorted(extra)}; allowed: rel, abs, dist")
+    try:
+        return Spread(v.get("dist", "uniform"), rel=v.get("rel", 0.0), abs=v.get("abs", 0.0))
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def load_spec(path, fraction: float = 0.2) -> UncertaintySpec:
+    """Read a TOML uncertainty file (see TOML_EXAMPLE). Raises ValueError naming the problem."""
+    try:
+        with open(path, "rb") as f:
+            d = tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"uncertainty file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"uncertainty file {str(path)!r} is not valid TOML: {e}") from None
+    try:
+        return UncertaintySpec.from_dict(d, fraction)
+    except ValueError as e:
+        raise ValueError(f"uncertainty file {str(path)!r}: {e}") from None
+
+
+# ------------------------------------------------------------------ sampling
+class Sample(NamedTuple):
+    """One sampled robot: plant Params, Disturbance and initial State (scalar leaves), and
+    `drawn`: the randomized non-Params quantities by name (`UncertaintySpec.randomized_outputs`:
+    disturbance_<field> values, scale factors for the *_scale ranges, initial_<field> offsets)."""
+
+    params: Params
+    disturbance: Disturbance
+    x0: State
+    drawn: dict
+
+
+def sample_key(seed, sample_id):
+    """The key of one sample: fold_in(key(seed), sample_id). seed: uint32 scalar."""
+    return jax.random.fold_in(jax.random.key(jnp.asarray(seed, jnp.uint32)), jnp.asarray(sample_id, jnp.uint32))
+
+
+def _z(key, dist, dtype):
+    if dist == "uniform":
+        return jax.random.uniform(key, (), dtype, -1.0, 1.0)
+    return jax.random.normal(key, (), dtype)
+
+
+def _spread_value(key, sp: Spread, center, dtype):
+    z = _z(key, sp.dist, dtype)
+    return center * (1 + sp.rel * z) + sp.abs * z
+
+
+def sample_one(spec: UncertaintySpec, key, plant: Params, disturbance: Disturbance, x0: State) -> Sample:
+    """Draw one robot from the key of its sample (pure; vmap over keys).
+
+    plant, disturbance, x0: the centres (scalar leaves of the simulation dtype); disturbance is
+    the base after `spec.base_disturbance`. The noise seed of a sample is drawn from its key.
+    """
+    dtype = jnp.result_type(x0[0])
+    names = field_names()
+    fields = {n: getattr(plant, n) for n in names}
+    for name, sp in spec.params:
+        center = jnp.asarray(fields[name], dtype)
+        v = _spread_value(jax.random.fold_in(key, names.index(name)), sp, center, dtype)
+        if name in _POSITIVE:
+            v = jnp.maximum(v, POSITIVE_FLOOR * center)
+        elif name in _NON_NEGATIVE:
+            v = jnp.maximum(v, 0.0)
+        else:  # torque_limit: > 0, may be inf (inf * (1 + rel z) is inf unless z hits -1/rel)
+            v = jnp.where(jnp.isfinite(center), jnp.maximum(v, POSITIVE_FLOOR * center), center)
+        fields[name] = v
+    params = unchecked(**fields, body_reaction=plant.body_reaction)
+
+    d = disturbance
+    changes, drawn = {}, {}
+    for name, (lo, hi) in spec.disturbance_ranges:
+        u = jax.random.uniform(jax.random.fold_in(key, _STREAM_DIST[name]), (), dtype, lo, hi)
+        drawn[f"disturbance_{name}"] = u
+        if name == "sine_amplitude_scale":
+            changes["sine_amplitude"] = tuple(a * u for a in d.sine_amplitude)
+        elif name == "noise_scale":
+            changes["noise_std"] = tuple(s * u for s in d.noise_std)
+        else:
+            changes[name] = u
+    seed = jax.random.bits(jax.random.fold_in(key, _STREAM_NOISE_SEED), (), jnp.uint32)
+    changes["noise_seed"] = seed
+    d = d._replace(**changes)
+
+    x = dict(x0._asdict())
+    for name, sp in spec.initial:
+        dx = _spread_value(jax.random.fold_in(key, _STREAM_INITIAL[name]), sp, 0.0, dtype)
+        drawn[f"initial_{name}"] = dx
+        x[name] = x[name] + dx
+    return Sample(params, d, State(**x), drawn)
+
+
+def sampled_outputs(s: Sample) -> dict:
+    """The per-sample values reported with the metrics: every Params field by name, then the
+    randomized disturbance and initial-state quantities."""
+    return {**{n: getattr(s.params, n) for n in field_names()}, **s.drawn}
