@@ -1,0 +1,272 @@
+"""The paper's controller in both modes, its stability conditions, references and the CLI."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twsbr_jax as tw
+from twsbr_jax.references import min_jerk
+
+
+def _lyapunov(p_nominal, traj, gains, dt):
+    """V_k = 1/2 r^T M1 r + 1/2 I^T Ki I at each control step, rebuilt from the records.
+
+    With save_every = 1, sliding[k + 1] holds r_k (computed at t_k from state[k]) and the
+    controller's integral before step k is dt * sum_{i<k} r_i.
+    """
+    r = traj["sliding"][1:, :3]
+    st = traj["state"][:-1]
+    integ = np.concatenate([np.zeros((1, 3)), np.cumsum(r, 0)[:-1]]) * dt
+    m1 = np.asarray(jax.vmap(tw.mass_matrix, (None, 0))(p_nominal, jnp.asarray(st[:, 2:5])))
+    return 0.5 * np.einsum("ki,kij,kj->k", r, m1, r) + 0.5 * np.sum(np.asarray(gains.ki) * integ**2, 1)
+
+
+def _max_rise(v):
+    """Largest increase of V above its running minimum."""
+    return float(np.max(v - np.minimum.accumulate(v)))
+
+
+def _fa_run(plant, nominal, switching, dt):
+    res = tw.simulate(
+        plant, tw.SetPoint(heading=1.0, distance=0.5), nominal=nominal, mode="fully-actuated",
+        switching=switching, alpha0=0.1, duration=5.0, dt=dt, save_every=1, dtype=jnp.float64,
+    )
+    return _lyapunov(nominal, res.trajectory, tw.Gains.default(nominal), dt)
+
+
+def test_lyapunov_function_never_increases_in_fully_actuated_mode():
+    p = tw.Params.paper()
+    # Boundary-layer switching: V_dot = -r^T Kp r - sum Kr r sat(r/phi) <= 0 holds exactly,
+    # so the sampled loop may only add rounding.
+    v = _fa_run(p, p, "sat", 1e-3)
+    assert _max_rise(v) <= 1e-12 * v[0]
+    assert v[-1] < 1e-2 * v[0]  # and it does converge (to 0.16 % of V0 in 5 s here)
+    # The paper's sgn: the zero-order hold makes it chatter; the rise is O(dt) and shrinks.
+    rises = [_max_rise(_fa_run(p, p, "sign", dt)) for dt in (2e-3, 1e-3, 5e-4)]
+    print("sign switching: max rise of V", rises, "V0", v[0])
+    assert rises[0] < 1e-4 * v[0]
+    assert rises[0] > 1.5 * rises[1] > 2.25 * rises[2]
+
+
+def test_lyapunov_check_detects_model_error():
+    # Negative control: a plant 30 % off the nominal model breaks V_dot <= 0 visibly, so the
+    # check above is able to fail.
+    nominal = tw.Params.paper()
+    plant = nominal.replace(body_mass=1.3 * nominal.body_mass, com_height=1.3 * nominal.com_height)
+    v = _fa_run(plant, nominal, "sat", 1e-3)
+    assert _max_rise(v) > 1e-6 * v[0]
+
+
+PRESETS = ["paper", "twipr", "nxtway"]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("ref", [tw.SetPoint(), tw.SetPoint(heading=3.14, distance=1.0)], ids=["sc1", "sc2"])
+def test_underactuated_balances_and_settles(preset, ref):
+    p = tw.Params.preset(preset)
+    m = tw.simulate(p, ref, alpha0=0.1, duration=15.0, save_every=0).metrics
+    assert int(m["status"]) == tw.OK
+    assert abs(float(m["final_distance_error_m"])) < 0.01
+    assert abs(float(m["final_heading_error_rad"])) < 0.01
+    assert abs(float(m["final_tilt_rad"])) < 0.01
+
+
+def test_stability_condition_on_c_is_real():
+    p = tw.Params.paper()
+    cc = float(tw.critical_c(p))
+    ref = tw.SetPoint(heading=3.14, distance=1.0)
+    good = tw.Gains.default(p)
+    assert good.c < cc
+    bad = good.replace(c=1.05 * cc)
+    with pytest.raises(ValueError, match="Gains.c"):
+        tw.simulate(p, ref, gains=bad, duration=1.0)
+    m = tw.simulate(p, ref, gains=bad, alpha0=0.1, duration=15.0, save_every=0, validate_gains=False).metrics
+    assert int(m["status"]) != tw.OK or abs(float(m["final_tilt_rad"])) > 0.5
+
+
+def test_critical_c_matches_design_values():
+    # CONTROL.md: 1/a ~ 7.8 with the body reaction, ~ 2.4 without, for the paper preset.
+    assert float(tw.critical_c(tw.Params.paper())) == pytest.approx(7.8, abs=0.05)
+    assert float(tw.critical_c(tw.Params.paper(body_reaction=False))) == pytest.approx(2.4, abs=0.05)
+    assert float(tw.sigma_gain(tw.Params.paper(), 4.0)) < 0
+
+
+def test_figure_eight_with_and_without_lean_feedforward():
+    p = tw.Params.paper()
+    with_ff = tw.simulate(p, tw.Figure8(), duration=40.0, save_every=0).metrics
+    without = tw.simulate(p, tw.Figure8(), duration=40.0, save_every=0, lean_feedforward=False).metrics
+    e_ff = float(with_ff["max_position_error_after_settle_m"])
+    e_no = float(without["max_position_error_after_settle_m"])
+    print(f"figure eight: {e_ff * 1e3:.2f} mm with lean feed-forward, {e_no * 1e3:.2f} mm without")
+    assert e_ff <= 0.01
+    assert e_no > 5 * e_ff
+
+
+def test_lqr_baseline_balances():
+    p = tw.Params.paper()
+    m = tw.simulate(p, tw.SetPoint(heading=1.0, distance=0.5), kind="lqr", alpha0=0.1, duration=15.0, save_every=0).metrics
+    assert int(m["status"]) == tw.OK
+    assert abs(float(m["final_distance_error_m"])) < 0.01
+    assert abs(float(m["final_tilt_rad"])) < 0.01
+
+
+def test_switching_functions():
+    from twsbr_jax.controller import switch
+
+    r = jnp.array([-1.0, -0.01, 0.0, 0.02, 1.0])
+    np.testing.assert_allclose(switch("sign", r, 0.05), [-1, -1, 0, 1, 1])
+    np.testing.assert_allclose(switch("sat", r, 0.05), [-1, -0.2, 0, 0.4, 1])
+    np.testing.assert_allclose(switch("tanh", r, 0.05), np.tanh(np.asarray(r) / 0.05))
+
+
+def test_references():
+    assert float(min_jerk(0.0)) == 0.0 and float(min_jerk(1.0)) == 1.0 and float(min_jerk(2.0)) == 1.0
+    f8 = tw.Figure8(amplitude=1.0, period=20.0)
+    th0, v0 = f8.flat(0.0)
+    assert float(th0) == pytest.approx(np.pi / 4)
+    assert float(v0) == pytest.approx(np.hypot(1, 1) * 2 * np.pi / 20)
+    # The heading branch never jumps over two laps.
+    ts = np.linspace(0, 40, 4001)
+    th = np.array([float(f8.flat(t)[0]) for t in ts[::10]])
+    assert np.max(np.abs(np.diff(th))) < 0.2
+    # Figure-eight position integrated in the rollout follows the closed-form lemniscate.
+    res = tw.simulate(tw.Params.paper(), f8, duration=10.0, dtype=jnp.float64)
+    t, ref = res.trajectory["t"], res.trajectory["reference"]
+    w = 2 * np.pi / 20
+    np.testing.assert_allclose(ref[:, 0], np.sin(w * t), atol=1e-9)
+    np.testing.assert_allclose(ref[:, 1], 0.5 * np.sin(2 * w * t), atol=1e-9)
+
+
+def test_lean_angle_balances_the_unactuated_combination():
+    p = tw.Params.paper()
+    a, w = 0.4, 0.3
+    alpha = float(tw.lean_angle(p, a, w))
+    # Residual of (r m22 + M l cos alpha) a + r h2 + h3 = 0 at alpha_dot = 0.
+    h = tw.bias_forces(p, [0, 0, alpha], [w, 0.0, 0.0])
+    m = tw.mass_matrix(p, [0, 0, alpha])
+    r = p.wheel_radius
+    resid = (r * m[1, 1] + m[1, 2]) * a + r * h[1] + h[2]
+    assert abs(float(resid)) < 1e-10
+    assert alpha > 0  # accelerating forward means leaning forward
+
+
+def test_infeasible_tilt_reference_is_rejected_in_underactuated_mode():
+    p = tw.Params.paper()
+    ref = tw.SetPoint(heading=3.14, distance=1.0, tilt=1.57)
+    with pytest.raises(ValueError, match="infeasible"):
+        tw.simulate(p, ref, duration=1.0)
+    m = tw.simulate(p, ref, mode="fully-actuated", duration=10.0, fall_angle=2.0, save_every=0).metrics
+    assert abs(float(m["final_tilt_rad"]) - 1.57) < 0.01
+
+
+def test_disturbances_are_applied_and_noise_is_seeded():
+    p = tw.Params.paper()
+    from twsbr_jax.disturbances import named
+
+    clean = tw.simulate(p, tw.SetPoint(), duration=4.0, save_every=0).metrics
+    push = tw.simulate(p, tw.SetPoint(), duration=4.0, save_every=0, disturbance=named("push")).metrics
+    assert float(push["max_abs_tilt_rad"]) > 10 * float(clean["max_abs_tilt_rad"]) + 1e-3
+    n1 = tw.simulate(p, tw.SetPoint(), duration=2.0, save_every=0, disturbance=named("noise")).metrics
+    n2 = tw.simulate(p, tw.SetPoint(), duration=2.0, save_every=0, disturbance=named("noise")).metrics
+    n3 = tw.simulate(p, tw.SetPoint(), duration=2.0, save_every=0,
+                     disturbance=named("noise")._replace(noise_seed=1)).metrics
+    assert float(n1["max_abs_torque_Nm"]) == float(n2["max_abs_torque_Nm"])
+    assert float(n1["max_abs_torque_Nm"]) != float(n3["max_abs_torque_Nm"])
+
+
+# ----------------------------------------------------------------- gains
+def test_gains_validation_names_the_field():
+    g = tw.Gains.default()
+    for field, value in [("kp", (1.0, -1.0, 1.0)), ("ki", (1.0, float("nan"), 1.0)), ("kr", (0.0, 1.0, 1.0)),
+                         ("c", 0.0), ("phi", float("inf")), ("lam", (1.0, 2.0))]:
+        with pytest.raises(ValueError, match=f"Gains.{field}"):
+            g.replace(**{field: value})
+    with pytest.raises(ValueError, match="lambda_alpha"):
+        g.replace(lam=(5.0, 3.0, 2.0))
+
+
+def test_gains_json_round_trip_and_validation(tmp_path):
+    p = tw.Params.paper()
+    g = tw.Gains.default(p)
+    path = tmp_path / "g.json"
+    tw.save_gains(path, g, note="test")
+    assert tw.load_gains(path, p) == g
+    d = json.loads(path.read_text())
+    d["c"] = 10.0
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="Gains.c"):
+        tw.load_gains(path, p)
+    d["c"] = 1.0
+    d["kp"] = [1.0, "x", 2.0]
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="Gains.kp"):
+        tw.load_gains(path, p)
+
+
+def test_default_gains_are_valid_for_every_preset():
+    for name in PRESETS:
+        p = tw.Params.preset(name)
+        g = tw.Gains.default(p)
+        assert 0 < g.c < float(tw.critical_c(p))
+
+
+# ----------------------------------------------------------------- command line
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "twsbr_jax.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--scenario", "figure9"], "figure9"),
+        (["--scenario", "figure8", "--preset", "segway"], "segway"),
+        (["--scenario", "figure8", "--param", "body_mass=-1"], "body_mass"),
+        (["--scenario", "figure8", "--param", "wheel_size=1"], "wheel_size"),
+        (["--scenario", "figure8", "--param", "body_mass"], "body_mass"),
+        (["--scenario", "figure8", "--ref-param", "period=0"], "period"),
+        (["--scenario", "figure8", "--ref-param", "speed=1"], "speed"),
+        (["--scenario", "setpoint-nonzero", "--ref-param", "tilt=1.57"], "infeasible"),
+        (["--scenario", "figure8", "--gains", "/nonexistent.json"], "nonexistent"),
+        (["--scenario", "figure8", "--dt", "-1"], "-1"),
+        (["--scenario", "figure8", "--duration", "nan"], "nan"),
+        (["--scenario", "figure8", "--disturbance", "earthquake"], "earthquake"),
+        (["--scenario", "figure8", "--mode", "magic"], "magic"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path):
+    r = _cli("simulate", *args, "--out", str(tmp_path / "o"), "--no-plots")
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln]
+    assert len(lines) == 1, r.stderr
+    assert needle in lines[0]
+    assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+def test_cli_bad_gains_file(tmp_path):
+    g = tw.Gains.default().to_dict()
+    g["c"] = 100.0
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps(g))
+    r = _cli("simulate", "--scenario", "setpoint", "--gains", str(f), "--out", str(tmp_path / "o"), "--no-plots")
+    assert r.returncode == 2 and "Gains.c" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_simulate_writes_results(tmp_path):
+    out = tmp_path / "run"
+    r = _cli("simulate", "--scenario", "turn", "--duration", "3", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ["max_position_error_m", "max_position_error_after_settle_m", "rms_position_error_m",
+                "max_abs_tilt_rad", "final_heading_error_rad", "final_distance_error_m", "max_abs_torque_Nm",
+                "fell", "status"]:
+        assert key in m
+    assert m["status"] == "ok" and m["fell"] is False
+    traj = np.load(out / "trajectory.npz")
+    assert traj["state"].shape[1] == 8 and np.all(np.isfinite(traj["state"]))
+    for png in ["path_xy.png", "states.png", "control.png"]:
+        assert (out / png).stat().st_size > 10_000
