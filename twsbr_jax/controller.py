@@ -39,7 +39,7 @@ class Gains:
 
     Attributes:
         lam: (lambda_theta, lambda_s, lambda_alpha) of r = e_dot + Lambda e [1/s].
-        c: weight of r_s in sigma = r_alpha + c r_s (underactuated mode) [s/m... rad/m].
+        c: weight of r_s in sigma = r_alpha + c r_s (underactuated mode) [rad/m].
             Stable iff 0 < c < 1/a (see `critical_c`).
         kp, ki, kr: proportional, integral and robust (switching) gains, one per
             coordinate [theta, s, alpha]; see the module docstring for underactuated mode.
