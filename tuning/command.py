@@ -1,0 +1,211 @@
+"""`twsbr tune`: gradient-based gain tuning from the command line.
+
+    twsbr tune --scenario figure8 --objective cvar --samples 64 --iterations 50 --seed 0 --out tuned
+
+writes DIR/gains.json (best on validation, the exact command in its meta), DIR/history.json,
+DIR/loss.png, DIR/gains.png, DIR/before_after.png and DIR/checkpoint.pkl (for --resume).
+"""
+
+from __future__ import annotations
+
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from twsbr_jax.cli import UserError, add_common, build_setup, positive_int
+
+
+def _fraction(text: str) -> float:
+    import argparse
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 <= v < 1.0):
+        raise argparse.ArgumentTypeError(f"{text!r} must lie in [0, 1)")
+    return v
+
+
+def _level(text: str) -> float:
+    import argparse
+
+    v = _fraction(text)
+    if v <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must lie in (0, 1)")
+    return v
+
+
+def add_arguments(p) -> None:
+    from .optimize import DEFAULT_METHOD, METHODS
+    from .problem import OBJECTIVES
+
+    add_common(p, scenario_default="figure8")
+    # Gradients need a smooth switching function: tanh by default while tuning (--switching).
+    p.set_defaults(switching="tanh")
+    p.add_argument("--objective", choices=OBJECTIVES, default="nominal",
+                   help="nominal: one robot; mean / cvar: over --samples sampled robots")
+    p.add_argument("--samples", type=positive_int, default=64, help="training robots (mean, cvar)")
+    p.add_argument("--val-samples", type=positive_int, default=128, help="held-out validation robots (mean, cvar)")
+    p.add_argument("--uncertainty", type=_fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
+    p.add_argument("--cvar-level", type=_level, default=0.9, help="CVaR level: mean of the worst (1 - level) fraction")
+    p.add_argument("--iterations", type=positive_int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+                   help=f"lm: Levenberg-Marquardt (default), adam, cmaes (baseline); default {DEFAULT_METHOD}")
+    p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (log-gain units)")
+    p.add_argument("--popsize", type=positive_int, default=12, help="CMA-ES population")
+    p.add_argument("--patience", type=positive_int, default=15, help="early stop after this many iterations without a better validation cost")
+    p.add_argument("--checkpoint-every", type=positive_int, default=5)
+    p.add_argument("--save-every", type=positive_int, default=10, help="LM residuals: one per this many steps")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--out", default="tune_out")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _simulate(setup, gains, duration, dt, switching):
+    import jax.numpy as jnp
+
+    import twsbr_jax as tw
+
+    return tw.simulate(setup.plant, setup.scenario.reference, nominal=setup.nominal, gains=gains,
+                       mode=setup.mode, switching=switching, lean_feedforward=setup.lean_feedforward,
+                       duration=duration, dt=dt, save_every=10, alpha0=setup.scenario.alpha0,
+                       dtype=jnp.float64 if setup.dtype == jnp.float64 else jnp.float32)
+
+
+def run(args) -> int:
+    import jax.numpy as jnp
+    import numpy as np
+
+    from twsbr_jax.controller import save_gains
+    from twsbr_jax.io import write_json_atomic
+
+    from . import plots
+    from .optimize import tune
+    from .problem import Problem, ProblemSpec
+    from .sampling import sampler_name
+
+    if args.controller != "paper":
+        raise UserError("--controller: only the paper's controller has gains to tune (lqr has none)")
+    if args.switching == "sign":
+        raise UserError("--switching sign has no useful gradient; tune with tanh (default) or sat")
+    setup = build_setup(args)
+    out = Path(args.out)
+    if sys.argv[1:2] == ["tune"]:
+        command = "twsbr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    else:  # called as a function (tests): no command line to record
+        command = "twsbr tune (called from Python: twsbr_jax.cli.main)"
+
+    try:
+        spec = ProblemSpec(
+            scenario=args.scenario, preset=args.preset, objective=args.objective, samples=args.samples,
+            val_samples=args.val_samples, uncertainty=args.uncertainty, seed=args.seed,
+            cvar_level=args.cvar_level, duration=setup.scenario.duration, dt=args.dt,
+            save_every=args.save_every, mode=args.mode, switching=args.switching,
+            lean_feedforward=setup.lean_feedforward, dtype=args.dtype,
+        )
+        problem = Problem(spec, g0=setup.gains, nominal=setup.nominal, reference=setup.scenario.reference,
+                          duration=setup.scenario.duration, plant=setup.plant, disturbance=setup.disturbance)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if problem.steps < 10 * args.save_every:
+        raise UserError(f"--duration {setup.scenario.duration} s is too short for tuning at --dt {args.dt}")
+    if args.resume and not (out / "checkpoint.pkl").exists():
+        raise UserError(f"--resume: no checkpoint in {out}")
+
+    z0 = problem.z0()
+    l0 = float(problem.loss_value(jnp.asarray(z0, problem.dtype)))
+    if not math.isfinite(l0):
+        raise UserError("the start gains give a non-finite loss")
+    print(f"tuning {len(z0)} gains ({', '.join(problem.gmap.names)}) with {args.method} on "
+          f"{args.scenario}, objective {args.objective}"
+          + (f" over {problem.n_train} robots (+-{args.uncertainty:.0%}, {args.val_samples} held out)"
+             if args.objective != "nominal" else "") + f"; switching {args.switching}, dt {args.dt} s")
+    t0 = time.perf_counter()
+    res = tune(problem, args.method, args.iterations, seed=args.seed, out_dir=out,
+               checkpoint_every=args.checkpoint_every, patience=args.patience, resume=args.resume,
+               progress=not args.no_progress, meta={"command": command},
+               method_kwargs={"lr": args.lr, "popsize": args.popsize})
+    total = time.perf_counter() - t0
+    best_z = res["best_z"]
+    gains = problem.gmap.gains(best_z)
+
+    ev0, ev1 = problem.evaluate(z0), problem.evaluate(best_z)
+    summary = {
+        "start_val": float(res["history"][0]["val"]),
+        "tuned_val": float(res["best_val"]),
+        "val_ratio": float(res["history"][0]["val"] / res["best_val"]) if res["best_val"] > 0 else None,
+        "best_iteration": int(res["best_iteration"]),
+        "iterations": int(res["iterations"]),
+        "stopped": res["stopped"],
+        "optimizer_wall_s": float(res["wall_s"]),
+        "total_wall_s": float(total),
+        "validation_batch": {
+            "robots": int(len(ev1.losses)),
+            "start": {"p95_max_error_after_settle_m": float(np.quantile(ev0.max_error_after_settle, 0.95)),
+                      "success_rate": float(np.mean(ev0.status == 0))},
+            "tuned": {"p95_max_error_after_settle_m": float(np.quantile(ev1.max_error_after_settle, 0.95)),
+                      "success_rate": float(np.mean(ev1.status == 0))},
+        },
+    }
+    # The plant itself (nominal objective: the training robot) at the tuning dt, with the
+    # tuning switching function and with the default `sat`.
+    sims = {}
+    for sw in dict.fromkeys([args.switching, "sat"]):
+        sims[sw] = (_simulate(setup, setup.gains, setup.scenario.duration, args.dt, sw),
+                    _simulate(setup, gains, setup.scenario.duration, args.dt, sw))
+        summary[f"plant_{sw}"] = {
+            "start_max_error_after_settle_m": float(sims[sw][0].metrics["max_position_error_after_settle_m"]),
+            "tuned_max_error_after_settle_m": float(sims[sw][1].metrics["max_position_error_after_settle_m"]),
+        }
+
+    meta = {
+        "command": command,
+        "preset": args.preset,
+        "scenario": args.scenario,
+        "objective": args.objective,
+        "method": args.method,
+        "switching_while_tuning": args.switching,
+        "mode": args.mode,
+        "dt": args.dt,
+        "dtype": args.dtype,
+        "samples": args.samples if args.objective != "nominal" else 1,
+        "uncertainty": args.uncertainty,
+        "seed": args.seed,
+        "cvar_level": args.cvar_level,
+        "sampler": sampler_name(),
+        "loss_weights": problem.spec.weights.to_dict(),
+        "start_gains": setup.gains.to_dict(),
+        "summary": summary,
+    }
+    save_gains(out / "gains.json", gains, **meta)
+    write_json_atomic(out / "history.json", {"meta": {k: v for k, v in meta.items() if k != "summary"},
+                                             "gain_names": list(problem.gmap.names),
+                                             "summary": summary, "history": res["history"]})
+    if not args.no_plots:
+        ttl = f"{args.method} on {args.scenario}, objective {args.objective}"
+        plots.plot_loss(res["history"], out / "loss.png", ttl)
+        plots.plot_gains(res["history"], out / "gains.png", f"gains over iterations ({ttl})")
+        before, after = sims[args.switching]
+        plots.plot_before_after(before.trajectory, after.trajectory, out / "before_after.png",
+                                title=f"{args.scenario} on the {'given' if args.param else 'nominal'} plant, "
+                                      f"switching {args.switching}, dt {args.dt} s")
+    s = summary
+    print(f"validation cost {s['start_val']:.4g} -> {s['tuned_val']:.4g} ({s['val_ratio']:.3g}x lower) "
+          f"after {s['iterations']} iterations ({s['stopped']}), best at {s['best_iteration']}, "
+          f"{s['total_wall_s']:.1f} s")
+    for sw in sims:
+        ps = s[f"plant_{sw}"]
+        print(f"max position error after 5 s ({sw}): {ps['start_max_error_after_settle_m'] * 1e3:.3f} mm -> "
+              f"{ps['tuned_max_error_after_settle_m'] * 1e3:.3f} mm")
+    if args.objective != "nominal":
+        vb = s["validation_batch"]
+        print(f"held-out batch ({vb['robots']} robots): p95 max error after 5 s "
+              f"{vb['start']['p95_max_error_after_settle_m'] * 1e3:.3f} -> {vb['tuned']['p95_max_error_after_settle_m'] * 1e3:.3f} mm, "
+              f"success {vb['start']['success_rate']:.1%} -> {vb['tuned']['success_rate']:.1%}")
+    print(f"wrote {out / 'gains.json'}, {out / 'history.json'}" + ("" if args.no_plots else ", loss.png, gains.png, before_after.png"))
+    return 0

@@ -1,0 +1,327 @@
+"""Optimisers on a `Problem`, with one driver: history, best-so-far on validation, early
+stopping, checkpoints and resume.
+
+Methods (one `iteration` each):
+- "lm": Levenberg-Marquardt (optimistix) on the residual vector, Jacobian by forward mode
+  (`materialized_jacfwd`); one iteration = one optimistix step (one Jacobian), accepted or
+  rejected by the trust region.
+- "adam": optax Adam on log(objective) (scale-free), with global-norm clipping, a cosine
+  learning-rate schedule and `apply_if_finite` (a non-finite gradient skips the update).
+  Gradient by forward mode. One iteration = one gradient.
+- "cmaes": the derivative-free baseline, CMA-ES from pycma; the population is simulated at
+  once with vmap. One iteration = one generation.
+
+Non-finite values never reach the parameters: Adam skips the update, LM keeps its last accepted
+point when the new one is non-finite, CMA-ES ranks non-finite candidates last.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .problem import Problem
+
+METHODS = ("lm", "adam", "cmaes")
+DEFAULT_METHOD = "lm"  # measured faster to a good validation cost (benchmarks/tuning_vs_cmaes.py)
+CHECKPOINT = "checkpoint.pkl"
+_BAD = 1e10  # loss given to a non-finite candidate / point
+
+
+def _finite(x) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(x))))
+
+
+# ------------------------------------------------------------------ methods
+class LM:
+    name = "lm"
+
+    def __init__(self, problem: Problem, rtol: float = 1e-5, atol: float = 1e-12):
+        import equinox as eqx
+        import optimistix as optx
+
+        self.pr = problem
+        self.solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        self.fn = lambda y, args: (problem.residuals(y), None)
+        self._eqx = eqx
+        solver, fn = self.solver, self.fn
+
+        def step(y, state):
+            y, state, _ = solver.step(fn, y, None, {}, state, frozenset())
+            done, _ = solver.terminate(fn, y, None, {}, state, frozenset())
+            r = state.f_info.residual
+            grad = 2.0 * state.f_info.jac.transpose().mv(r)
+            return y, state, jnp.sum(r**2), jnp.linalg.norm(grad), done
+
+        self._step = eqx.filter_jit(step)
+
+    def warmup(self, st):
+        """Compile the step (run once on a copy, result discarded)."""
+        jax.block_until_ready(self._step(st["y"], st["state"]))
+
+    def init(self, z0):
+        y = jnp.asarray(z0, self.pr.dtype)
+        fs = jax.eval_shape(lambda: self.pr.residuals(y))
+        state = self.solver.init(self.fn, y, None, {}, fs, None, frozenset())
+        return {"y": y, "state": state, "k": 0}
+
+    def step(self, st):
+        y, state, ss, gnorm, done = self._step(st["y"], st["state"])
+        jax.block_until_ready(y)
+        if not _finite(y):  # never let a non-finite point through
+            y = st["y"]
+        st = {"y": y, "state": state, "k": st["k"] + 1}
+        # sum(rho^2) is in units of the starting objective (see Problem.residual_scale).
+        loss = float(ss) / self.pr.residual_scale**2
+        gn = float(gnorm) / self.pr.residual_scale**2
+        return st, dict(z=np.asarray(y), loss=loss, grad_norm=gn, done=bool(done), evals=self.pr.n_train)
+
+    def dump(self, st):
+        eqx = self._eqx
+        leaves = [np.asarray(v) for v in jax.tree.leaves(eqx.filter(st["state"], eqx.is_array))]
+        return {"y": np.asarray(st["y"]), "leaves": leaves, "k": st["k"]}
+
+    def load(self, d, z0):
+        eqx = self._eqx
+        st = self.init(d["y"])
+        dyn, static = eqx.partition(st["state"], eqx.is_array)
+        treedef = jax.tree.structure(dyn)
+        dyn = jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]])
+        return {"y": jnp.asarray(d["y"], self.pr.dtype), "state": eqx.combine(dyn, static), "k": d["k"]}
+
+
+class Adam:
+    name = "adam"
+
+    def __init__(self, problem: Problem, iterations: int, lr: float = 0.05, clip: float = 1.0):
+        import optax
+
+        self.pr = problem
+        sched = optax.cosine_decay_schedule(lr, max(iterations, 1), alpha=0.05)
+        self.opt = optax.apply_if_finite(
+            optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched)), max_consecutive_errors=1_000_000
+        )
+        opt, vg = self.opt, problem.loss_value_and_grad
+
+        def step(z, state):
+            logv, g = vg(z)
+            upd, state = opt.update(g, state, z)
+            return optax.apply_updates(z, upd), state, jnp.exp(logv), jnp.linalg.norm(g)
+
+        self._step = jax.jit(step)
+
+    def init(self, z0):
+        z = jnp.asarray(z0, self.pr.dtype)
+        return {"z": z, "state": self.opt.init(z)}
+
+    def warmup(self, st):
+        jax.block_until_ready(self._step(st["z"], st["state"]))
+
+    def step(self, st):
+        z0 = st["z"]
+        z, state, v, gn = self._step(z0, st["state"])
+        jax.block_until_ready(z)
+        if not _finite(z):
+            z = z0
+        # the loss and gradient are those at the point before the update
+        return {"z": z, "state": state}, dict(z=np.asarray(z0), loss=float(v), grad_norm=float(gn), done=False,
+                                               evals=self.pr.n_train, z_next=np.asarray(z))
+
+    def dump(self, st):
+        return {"z": np.asarray(st["z"]), "leaves": [np.asarray(v) for v in jax.tree.leaves(st["state"])]}
+
+    def load(self, d, z0):
+        st = self.init(d["z"])
+        treedef = jax.tree.structure(st["state"])
+        return {"z": jnp.asarray(d["z"], self.pr.dtype),
+                "state": jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]])}
+
+
+class CMAES:
+    name = "cmaes"
+
+    def __init__(self, problem: Problem, seed: int = 0, popsize: int = 12, sigma0: float = 0.3):
+        self.pr, self.seed, self.popsize, self.sigma0 = problem, seed, popsize, sigma0
+
+    def warmup(self, st):
+        z = np.tile(np.asarray(st["best_z"], float), (self.popsize, 1))
+        jax.block_until_ready(self.pr.loss_population(jnp.asarray(z, self.pr.dtype)))
+
+    def init(self, z0):
+        import cma
+
+        es = cma.CMAEvolutionStrategy(np.asarray(z0, float), self.sigma0,
+                                      {"popsize": self.popsize, "seed": self.seed + 1, "verbose": -9})
+        return {"es": es, "best_z": np.asarray(z0, float), "best": math.inf}
+
+    def step(self, st):
+        es = st["es"]
+        cands = np.asarray(es.ask())
+        vals = np.asarray(self.pr.loss_population(jnp.asarray(cands, self.pr.dtype)), float)
+        vals = np.where(np.isfinite(vals), vals, _BAD)
+        es.tell(list(cands), list(vals))
+        i = int(np.argmin(vals))
+        if vals[i] < st["best"]:
+            st["best"], st["best_z"] = float(vals[i]), cands[i].copy()
+        # report the best-so-far training point (what CMA-ES would return if stopped now)
+        return st, dict(z=st["best_z"].copy(), loss=st["best"], grad_norm=None, done=bool(es.stop()),
+                        evals=self.pr.n_train * len(cands))
+
+    def dump(self, st):
+        return {"pickle": pickle.dumps(st)}
+
+    def load(self, d, z0):
+        return pickle.loads(d["pickle"])
+
+
+def make_method(name: str, problem: Problem, iterations: int, seed: int = 0, **kw):
+    if name == "lm":
+        return LM(problem, **{k: v for k, v in kw.items() if k in ("rtol", "atol")})
+    if name == "adam":
+        return Adam(problem, iterations, **{k: v for k, v in kw.items() if k in ("lr", "clip")})
+    if name == "cmaes":
+        return CMAES(problem, seed=seed, **{k: v for k, v in kw.items() if k in ("popsize", "sigma0")})
+    raise ValueError(f"unknown method {name!r}; choose one of {list(METHODS)}")
+
+
+# ------------------------------------------------------------------ driver
+def _atomic_pickle(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(obj, f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+class Result(dict):
+    """best_z, best_val, history (list of per-iteration dicts), stopped ("iterations",
+    "early-stop", "converged", "time-budget"), iterations."""
+
+
+def tune(
+    problem: Problem,
+    method: str = DEFAULT_METHOD,
+    iterations: int = 50,
+    *,
+    seed: int = 0,
+    z0=None,
+    out_dir=None,
+    checkpoint_every: int = 5,
+    patience: int = 15,
+    min_rel_improvement: float = 1e-4,
+    resume: bool = False,
+    progress: bool = True,
+    time_budget: float | None = None,
+    meta: dict | None = None,
+    method_kwargs: dict | None = None,
+    callback: Callable[[dict], Any] | None = None,
+    warmup: bool = False,
+) -> Result:
+    """Run `iterations` iterations of `method` (or fewer: early stopping, convergence, budget).
+
+    Every iteration records loss (training objective), validation cost, gradient norm, gains and
+    the optimiser's cumulative wall time (validation and checkpoint time excluded, so that the
+    methods' clocks compare; with `warmup=True` compilation is done before the clock starts and
+    its time is returned as `compile_s`). The best point on validation is kept. With `out_dir`, a checkpoint
+    is written every `checkpoint_every` iterations and at the end; `resume=True` continues from it
+    (the same problem and method must be given) up to `iterations` in total.
+    """
+    from tqdm.auto import tqdm
+
+    m = make_method(method, problem, iterations, seed=seed, **(method_kwargs or {}))
+    z0 = problem.z0() if z0 is None else np.asarray(z0, float)
+    ckpt = Path(out_dir) / CHECKPOINT if out_dir is not None else None
+    key = {"spec": problem.spec.to_dict(), "method": method, "g0": problem.g0.to_dict(), "seed": seed}
+
+    if resume:
+        if ckpt is None or not ckpt.exists():
+            raise ValueError(f"--resume: no checkpoint at {ckpt}")
+        with open(ckpt, "rb") as f:
+            ck = pickle.load(f)
+        if ck["key"] != key:
+            diff = sorted(k for k in key if ck["key"].get(k) != key[k])
+            raise ValueError(f"--resume: the checkpoint in {out_dir} is for a different run (differs in {diff})")
+        state = m.load(ck["method_state"], z0)
+        history, best = ck["history"], ck["best"]
+        start, wall, evals, since = ck["iteration"], ck["wall_s"], ck["evals"], ck["since_best"]
+        np.random.set_state(ck["np_random"])
+    else:
+        state = m.init(z0)
+        v0 = float(problem.validate(jnp.asarray(z0, problem.dtype)))
+        best = {"z": z0.copy(), "val": v0 if math.isfinite(v0) else math.inf, "iteration": 0}
+        history = [dict(iteration=0, loss=float(problem.loss_value(jnp.asarray(z0, problem.dtype))), val=v0,
+                        grad_norm=None, wall_s=0.0, evals=0, gains=problem.gmap.named(z0), accepted=True)]
+        start, wall, evals, since = 0, 0.0, 0, 0
+
+    def save(it):
+        if ckpt is None:
+            return
+        _atomic_pickle(ckpt, dict(key=key, iteration=it, method_state=m.dump(state), history=history, best=best,
+                                  wall_s=wall, evals=evals, since_best=since, np_random=np.random.get_state(),
+                                  meta=meta or {}))
+
+    compile_s = 0.0
+    if warmup:
+        t0 = time.perf_counter()
+        m.warmup(state)
+        compile_s = time.perf_counter() - t0
+    stopped = "iterations"
+    last_z, last_val = None, None
+    bar = tqdm(total=iterations, initial=start, disable=not progress, desc=f"tune {method}", dynamic_ncols=True)
+    it = start
+    try:
+        while it < iterations:
+            t0 = time.perf_counter()
+            state, info = m.step(state)
+            wall += time.perf_counter() - t0
+            evals += info["evals"]
+            it += 1
+            z = info["z"]
+            changed = last_z is None or not np.array_equal(z, last_z)
+            if not changed:
+                val = last_val  # rejected LM step / no CMA improvement: same point, same cost
+            else:
+                val = float(problem.validate(jnp.asarray(z, problem.dtype)))
+                val = val if math.isfinite(val) else math.inf
+            last_z, last_val = z, val
+            improved = val < best["val"] * (1 - min_rel_improvement)
+            if val < best["val"]:
+                best = {"z": np.asarray(z).copy(), "val": val, "iteration": it}
+            since = 0 if improved else since + 1
+            rec = dict(iteration=it, loss=info["loss"], val=val, grad_norm=info["grad_norm"], wall_s=wall,
+                       evals=evals, gains=problem.gmap.named(z), accepted=bool(changed))
+            history.append(rec)
+            bar.set_postfix(loss=f"{info['loss']:.3e}", val=f"{val:.3e}", best=f"{best['val']:.3e}")
+            bar.update(1)
+            if callback is not None:
+                callback(rec)
+            if ckpt is not None and it % checkpoint_every == 0:
+                save(it)
+            if info["done"]:
+                stopped = "converged"
+                break
+            if since >= patience:
+                stopped = "early-stop"
+                break
+            if time_budget is not None and wall >= time_budget:
+                stopped = "time-budget"
+                break
+    finally:
+        bar.close()
+    save(it)
+    return Result(best_z=best["z"], best_val=best["val"], best_iteration=best["iteration"], history=history,
+                  stopped=stopped, iterations=it, wall_s=wall, compile_s=compile_s)

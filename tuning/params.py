@@ -1,0 +1,108 @@
+"""A gain parameterization that keeps the stability conditions true by construction.
+
+Free vector z (unconstrained, z = 0 at the start gains g0) -> Gains:
+
+    lam_theta = lam_theta0 exp(z)            lam_s = lam_s0 exp(z)
+    lam_alpha = lam_s + gap0 exp(z)          (so lam_alpha > lam_s > 0 always)
+    c         = (1/a) sigmoid(z + logit(c0 a))   (so 0 < c < 1/a always; underactuated only)
+    kp_i, ki_i, kr_i, phi = value0 exp(z)     (positive; log scale, so z steps are relative)
+
+In underactuated mode the tuned entries of kp/ki/kr are [0] (yaw) and [1] (sigma); entry 2 is
+unused by the controller and stays at g0. In fully-actuated mode all three entries are tuned
+and c (unused) stays at g0. z is clipped to +-Z_MAX (a factor e^8 ~ 3000 either way), a hard
+safety net that a sane run never touches.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import twsbr_jax as tw
+
+Z_MAX = 8.0
+
+
+def _logit(p):
+    return math.log(p / (1 - p))
+
+
+class GainMap:
+    """z <-> Gains around start gains g0 for one nominal robot and controller mode."""
+
+    def __init__(self, g0: tw.Gains, nominal: tw.Params, mode: str = "underactuated"):
+        self.g0 = g0
+        self.mode = mode
+        self.cmax = float(tw.critical_c(nominal))
+        self.idx = (0, 1) if mode == "underactuated" else (0, 1, 2)
+        lam = [float(v) for v in g0.lam]
+        self.lam0 = lam
+        self.gap0 = lam[2] - lam[1]
+        self.c0 = float(g0.c)
+        if mode == "underactuated" and not (0 < self.c0 < self.cmax):
+            raise ValueError(f"start gains: c = {self.c0} must lie in (0, 1/a) = (0, {self.cmax:.4g})")
+        names = ["lam_theta", "lam_s", "lam_alpha_minus_lam_s"]
+        if mode == "underactuated":
+            names.append("c")
+        for k in ("kp", "ki", "kr"):
+            names += [f"{k}[{i}]" for i in self.idx]
+        names.append("phi")
+        self.names = tuple(names)
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    def decode(self, z) -> tw.Gains:
+        """Gains (traced leaves) from z (shape (size,)); works under jit/vmap/jacfwd."""
+        z = jnp.clip(jnp.asarray(z), -Z_MAX, Z_MAX)
+        dt = z.dtype
+        it = iter(range(self.size))
+        lam_t = self.lam0[0] * jnp.exp(z[next(it)])
+        lam_s = self.lam0[1] * jnp.exp(z[next(it)])
+        lam_a = lam_s + self.gap0 * jnp.exp(z[next(it)])
+        if self.mode == "underactuated":
+            c = self.cmax * jax.nn.sigmoid(z[next(it)] + _logit(self.c0 / self.cmax))
+        else:
+            c = jnp.asarray(self.c0, dt)
+        vecs = {}
+        for k in ("kp", "ki", "kr"):
+            base = [float(v) for v in getattr(self.g0, k)]
+            vals = [jnp.asarray(b, dt) for b in base]
+            for i in self.idx:
+                vals[i] = base[i] * jnp.exp(z[next(it)])
+            vecs[k] = tuple(vals)
+        phi = float(self.g0.phi) * jnp.exp(z[next(it)])
+        return tw.Gains(lam=(lam_t, lam_s, lam_a), c=c, kp=vecs["kp"], ki=vecs["ki"], kr=vecs["kr"], phi=phi)
+
+    def encode(self, g: tw.Gains) -> np.ndarray:
+        """z of concrete gains g (the inverse of decode, up to the clip)."""
+        lam = [float(v) for v in g.lam]
+        z = [math.log(lam[0] / self.lam0[0]), math.log(lam[1] / self.lam0[1]), math.log((lam[2] - lam[1]) / self.gap0)]
+        if self.mode == "underactuated":
+            z.append(_logit(float(g.c) / self.cmax) - _logit(self.c0 / self.cmax))
+        for k in ("kp", "ki", "kr"):
+            for i in self.idx:
+                z.append(math.log(float(getattr(g, k)[i]) / float(getattr(self.g0, k)[i])))
+        z.append(math.log(float(g.phi) / float(self.g0.phi)))
+        return np.asarray(z)
+
+    def gains(self, z) -> tw.Gains:
+        """Concrete, validated Gains (python floats) of a concrete z."""
+        g = jax.tree.map(lambda v: float(np.asarray(v)), self.decode(jnp.asarray(np.asarray(z, dtype=float))))
+        return tw.Gains.from_dict(g.to_dict())
+
+    def named(self, z) -> dict:
+        """The tuned gain values by name (for history.json and plots)."""
+        g = self.decode(jnp.asarray(np.asarray(z, dtype=float)))
+        out = {"lam_theta": g.lam[0], "lam_s": g.lam[1], "lam_alpha": g.lam[2]}
+        if self.mode == "underactuated":
+            out["c"] = g.c
+        for k in ("kp", "ki", "kr"):
+            for i in self.idx:
+                out[f"{k}[{i}]"] = getattr(g, k)[i]
+        out["phi"] = g.phi
+        return {k: float(np.asarray(v)) for k, v in out.items()}

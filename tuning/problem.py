@@ -1,0 +1,235 @@
+"""A tuning problem: the robots, the horizon, the loss and the objective, as jitted functions
+of the free gain vector z (see `tuning.params`).
+
+Only the public twsbr_jax API is used: `rollout` is treated as a black box, `vmap`ped over the
+plant batch (and over a population of gain vectors for the derivative-free baseline).
+
+Derivatives are forward mode throughout: with about 11 tuned gains and 40 000 steps, pushing 11
+tangents forward through the scan costs about 2x one forward pass and needs no memory for the
+trajectory, where reverse mode would have to store (or recompute) every step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import twsbr_jax as tw
+from twsbr_jax.rollout import cast_floats, initial_state
+
+from .loss import LossWeights, cvar_exact, cvar_smooth, cvar_terms, robot_loss, robot_residuals
+from .params import GainMap
+from .sampling import VALIDATION_OFFSET, sample_plants
+
+OBJECTIVES = ("nominal", "mean", "cvar")
+
+
+def materialized_jacfwd(f):
+    """f with a custom JVP that materialises the Jacobian by forward mode (vmap of jvp over the
+    basis of z) from the primal alone.
+
+    Under `jax.linearize` (what optimistix's least-squares solvers do with jac="fwd") the
+    Jacobian is then computed once, with no stored tape of the 40 000-step scan, and the
+    linearised function is a matrix product. Non-finite Jacobian entries (a robot that went
+    non-finite) are zeroed so that they never reach the parameters.
+    """
+
+    @jax.custom_jvp
+    def g(z):
+        return f(z)
+
+    @g.defjvp
+    def g_jvp(primals, tangents):
+        (z,), (tz,) = primals, tangents
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        out, jac = jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, -1))(basis)
+        jac = jnp.where(jnp.isfinite(jac), jac, 0.0)
+        return out, jac @ tz
+
+    return g
+
+
+def value_and_fwd_grad(f):
+    """(f(z), grad f(z)) by forward mode (vmap of jvp over the basis)."""
+
+    def vg(z):
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        val, grad = jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, 0))(basis)
+        return val, grad
+
+    return vg
+
+
+@dataclasses.dataclass(frozen=True)
+class ProblemSpec:
+    """Everything that defines a tuning problem (and must match when a run is resumed)."""
+
+    scenario: str = "figure8"
+    preset: str = "paper"
+    objective: str = "nominal"
+    samples: int = 64
+    val_samples: int = 128
+    uncertainty: float = 0.2
+    seed: int = 0
+    cvar_level: float = 0.9
+    cvar_kappa: float = 0.1
+    duration: float | None = None
+    dt: float = 1e-3
+    save_every: int = 10
+    mode: str = "underactuated"
+    switching: str = "tanh"
+    lean_feedforward: bool = True
+    dtype: str = "float64"
+    weights: LossWeights = LossWeights()
+
+    def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {self.objective!r}; choose one of {list(OBJECTIVES)}")
+        if not (0.0 < self.cvar_level < 1.0):
+            raise ValueError(f"cvar level {self.cvar_level} must lie in (0, 1)")
+        if not (0.0 <= self.uncertainty < 1.0):
+            raise ValueError(f"uncertainty {self.uncertainty} must lie in [0, 1)")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["weights"] = self.weights.to_dict()
+        return d
+
+
+class Evaluation(NamedTuple):
+    losses: np.ndarray  # (N,) per-robot loss L
+    max_error_after_settle: np.ndarray  # (N,) [m]
+    status: np.ndarray  # (N,)
+
+
+class Problem:
+    """Jitted objective, residuals and validation of one ProblemSpec around start gains g0."""
+
+    def __init__(self, spec: ProblemSpec, g0: tw.Gains | None = None, nominal: tw.Params | None = None,
+                 reference=None, duration: float | None = None, plant: tw.Params | None = None,
+                 disturbance: tw.Disturbance | None = None):
+        """Args:
+            spec: the problem (objective, batch sizes, horizon, controller choices, weights).
+            g0: start gains (z = 0); default `Gains.default(nominal)`.
+            nominal: the controller's model (default: the spec's preset).
+            reference, duration: override the scenario's reference / horizon [s].
+            plant: the robot simulated by `nominal` and the centre of the sampled batches
+                (default: the nominal robot).
+            disturbance: generalized forces / sensor noise on every robot (default: none).
+        """
+        from twsbr_jax.scenarios import scenario
+
+        self.spec = spec
+        self.dtype = jnp.float64 if spec.dtype == "float64" else jnp.float32
+        if self.dtype == jnp.float64 and not jax.config.jax_enable_x64:
+            jax.config.update("jax_enable_x64", True)
+        self.nominal = tw.Params.preset(spec.preset) if nominal is None else nominal
+        scen = scenario(spec.scenario, None, spec.duration)
+        self.reference = scen.reference if reference is None else reference
+        self.duration = float(scen.duration if duration is None else duration)
+        self.alpha0 = scen.alpha0
+        self.g0 = tw.Gains.default(self.nominal) if g0 is None else g0
+        self.gmap = GainMap(self.g0, self.nominal, spec.mode)
+
+        ccfg, cp = tw.make_controller(self.nominal, self.g0, mode=spec.mode, switching=spec.switching,
+                                      lean_feedforward=spec.lean_feedforward)
+        se = spec.save_every
+        steps = int(round(self.duration / spec.dt))
+        steps -= steps % se
+        self.steps = steps
+        self.duration = steps * spec.dt
+        disturbance = tw.Disturbance() if disturbance is None else disturbance
+        noise = bool(getattr(disturbance, "has_noise", False))
+        self.cfg = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, sensor_noise=noise)
+        self.cfg_rec = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, save_every=se, sensor_noise=noise)
+        self.cp, self.ref_c, self.dist = cast_floats((cp, self.reference, disturbance), self.dtype)
+        self.x0 = initial_state(ccfg, self.cp.nominal, self.ref_c, self.alpha0, self.dtype)
+        self.plant = self.nominal if plant is None else plant
+        plant_c = cast_floats(self.plant, self.dtype)
+
+        if spec.objective == "nominal":
+            self.train_plants = jax.tree.map(lambda v: jnp.asarray(v)[None], plant_c)
+            self.val_plants = self.train_plants
+        else:
+            self.train_plants = sample_plants(self.plant, spec.uncertainty, spec.seed, np.arange(spec.samples), self.dtype)
+            self.val_plants = sample_plants(self.plant, spec.uncertainty, spec.seed,
+                                            VALIDATION_OFFSET + np.arange(spec.val_samples), self.dtype)
+        self.n_train = int(jax.tree.leaves(self.train_plants)[0].shape[0])
+
+        self.loss_value = jax.jit(self.train_value)
+        self.loss_population = jax.jit(jax.vmap(self.train_value))
+        self.loss_value_and_grad = jax.jit(value_and_fwd_grad(lambda z: jnp.log(self.train_value(z))))
+        # LM works in units of the starting objective: sum(rho^2) = 1 at z0, so the damping of
+        # the first step (lambda = 1 against J^T J = O(1)) is neither negligible nor dominant.
+        self.residual_scale = float(1.0 / np.sqrt(max(float(self.loss_value(jnp.zeros(self.gmap.size, self.dtype))), 1e-300)))
+        self.residuals = materialized_jacfwd(lambda z: self.residual_scale * self.train_residuals(z))
+        self.validate = jax.jit(self.val_value)
+        self._evaluate = jax.jit(self._eval_batch)
+
+    # ------------------------------------------------------------------ single robots
+    def _final(self, z, plant, cfg):
+        cp = self.cp._replace(gains=cast_floats(self.gmap.decode(z), self.dtype))
+        return tw.rollout(cfg, plant, cp, self.ref_c, self.dist, self.x0)
+
+    def _robot_losses(self, z, plants):
+        final, _ = jax.vmap(lambda p: self._final(z, p, self.cfg))(plants)
+        return robot_loss(final.metrics, self.steps, self.duration, self.spec.weights), final
+
+    def _objective(self, losses, exact: bool):
+        s = self.spec
+        if s.objective == "nominal":
+            return losses[0]
+        if s.objective == "mean":
+            return jnp.mean(losses)
+        return cvar_exact(losses, s.cvar_level) if exact else cvar_smooth(losses, s.cvar_level, s.cvar_kappa)
+
+    # ------------------------------------------------------------------ what the methods see
+    def train_value(self, z):
+        """The training objective (streaming loss, smooth CVaR for `cvar`)."""
+        losses, _ = self._robot_losses(z, self.train_plants)
+        return self._objective(losses, exact=False)
+
+    def train_residuals(self, z):
+        """Residual vector rho of the training objective, sum(rho^2) ~= train_value(z)."""
+        s = self.spec
+
+        def one(p):
+            final, recs = self._final(z, p, self.cfg_rec)
+            return robot_residuals(final.metrics, recs, self.steps, self.duration, self.cfg.fall_angle,
+                                   p.torque_limit, s.weights)
+
+        r = jax.vmap(one)(self.train_plants)  # (N, R)
+        r = jnp.where(jnp.isfinite(r), r, 1.0)
+        n = r.shape[0]
+        if s.objective == "nominal":
+            return r[0]
+        if s.objective == "mean":
+            return jnp.ravel(r) / np.sqrt(n)
+        lhat = jnp.sum(r**2, axis=1) + 1e-30
+        t, excess = cvar_terms(lhat, s.cvar_level, s.cvar_kappa)
+        w = excess / ((1.0 - s.cvar_level) * n * lhat)
+        return jnp.concatenate([jnp.sqrt(t)[None], jnp.ravel(jnp.sqrt(w)[:, None] * r)])
+
+    def val_value(self, z):
+        """Validation cost: the objective on the held-out batch (exact CVaR for `cvar`); for
+        `nominal`, the nominal robot (the held-out batch is then the nominal robot itself)."""
+        losses, _ = self._robot_losses(z, self.val_plants)
+        return self._objective(losses, exact=True)
+
+    def _eval_batch(self, z, plants):
+        losses, final = self._robot_losses(z, plants)
+        return losses, final.metrics.max_position_error_after_settle, final.status
+
+    def evaluate(self, z, plants=None) -> Evaluation:
+        """Per-robot losses, max position errors after settle and statuses on a batch
+        (default: the validation batch)."""
+        plants = self.val_plants if plants is None else plants
+        out = self._evaluate(jnp.asarray(z, self.dtype), plants)
+        return Evaluation(*(np.asarray(v) for v in out))
+
+    def z0(self) -> np.ndarray:
+        return np.zeros(self.gmap.size)
