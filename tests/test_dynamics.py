@@ -10,6 +10,7 @@ import pytest
 
 import twsbr_jax as tw
 from twsbr_jax import dynamics as dyn
+from twsbr_jax.params import _NON_NEGATIVE as NON_NEGATIVE_FIELDS
 
 
 # ----------------------------------------------------------------- independent derivation
@@ -299,14 +300,7 @@ def test_fall_reports_fell_with_a_finite_trajectory():
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), 0.0, float("inf")])
 def test_invalid_parameter_is_named(field, bad):
     p = tw.Params.paper()
-    allowed_zero = field in (
-        "body_inertia_roll",
-        "body_inertia_pitch",
-        "body_inertia_yaw",
-        "wheel_inertia_axle",
-        "wheel_inertia_diameter",
-        "motor_friction",
-    )
+    allowed_zero = field in NON_NEGATIVE_FIELDS  # inertias and friction may be 0
     if (bad == 0.0 and allowed_zero) or (bad == float("inf") and field == "torque_limit"):
         p.replace(**{field: bad})  # valid: must not raise
         return
