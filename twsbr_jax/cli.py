@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:  # a subcommand whose module is not built yet
-            if e.name != module:
+            if not module.startswith(str(e.name)):  # a missing dependency is a real error
                 raise
             continue
         sp = sub.add_parser(name, help=help_text, description=help_text)
