@@ -331,3 +331,18 @@ def test_body_reaction_option_changes_the_input_matrix():
     np.testing.assert_allclose(a[2], [-1, -1])
     np.testing.assert_allclose(b[2], [0, 0])
     np.testing.assert_allclose(a[:2], b[:2])
+
+
+def test_zero_order_hold_with_substeps():
+    # Control period 2 ms in both runs: integrating it in 2 x 1 ms or 4 x 0.5 ms RK4 steps must
+    # agree to RK4's accuracy, while a 1 ms control period gives a visibly different run.
+    p = tw.Params.twipr()
+    kw = dict(duration=2.0, alpha0=0.1, save_every=50, dtype=jnp.float64)
+    a = tw.simulate(p, tw.SetPoint(distance=0.5), dt=1e-3, substeps=2, **kw)
+    b = tw.simulate(p, tw.SetPoint(distance=0.5), dt=5e-4, substeps=4, **kw)
+    c = tw.simulate(p, tw.SetPoint(distance=0.5), dt=1e-3, substeps=1, save_every=100,
+                    **{k: v for k, v in kw.items() if k != "save_every"})
+    assert a.config.control_period == b.config.control_period == 2e-3
+    np.testing.assert_allclose(a.trajectory["state"], b.trajectory["state"], atol=1e-9)
+    gap = np.max(np.abs(a.trajectory["state"] - c.trajectory["state"]))
+    assert gap > 1e-7  # the hold is real: the sampled controller differs from a faster one
