@@ -19,6 +19,8 @@ M1 is a scalar m11 plus a 2x2 block, so zeta_dd is solved in closed form (a batc
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax.numpy as jnp
 
 from .params import Params
@@ -104,6 +106,88 @@ def accel_generalized_force(p: Params, alpha, omega, v, alpha_dot, f1, f2, f3, d
     return solve_mass(
         p, alpha, f1 + fr1 + d1 - h1, f2 + fr2 + d2 - h2, f3 + fr3 + d3 - h3
     )
+
+
+# ------------------------------------------------------- rollout hot path (private)
+# XLA's CPU fusion recomputes every cheap producer inside each of its consumers' loops, so in a
+# closed-loop step the parameter algebra and sin/cos(alpha) were evaluated a dozen times per
+# robot. The rollout therefore (1) computes the parameter-derived constants once per robot,
+# outside the scan, and (2) materializes values that have many consumers with `materialize`
+# (see rollout.py). Every expression below is the one of the public kernels above, with the same
+# operations in the same order, so the results are bitwise those of `accel_scalars`.
+
+
+class PlantConstants(NamedTuple):
+    """Parameter-derived constants of the plant (scalars or (batch,) arrays)."""
+
+    lim: Any  # torque_limit
+    r: Any  # wheel_radius
+    b: Any  # track / 2
+    b_r: Any  # b / r
+    neg_cf: Any  # -motor_friction
+    ml: Any  # M l
+    neg_ml: Any  # -M l
+    j: Any  # Ixx - Izz + M l^2
+    mgl: Any  # M g l
+    m11_0: Any  # 2 b^2 (m + Iw / r^2) + 2 Iwd
+    m11_s: Any  # Ixx + M l^2
+    m11_c: Any  # Izz
+    m22: Any
+    m33: Any
+    body_reaction: bool
+
+
+def plant_constants(p: Params) -> PlantConstants:
+    M, m, r, l = p.body_mass, p.wheel_mass, p.wheel_radius, p.com_height
+    b = p.track / 2
+    return PlantConstants(
+        lim=p.torque_limit,
+        r=r,
+        b=b,
+        b_r=b / r,
+        neg_cf=-p.motor_friction,
+        ml=M * l,
+        neg_ml=-M * l,
+        j=p.body_inertia_roll - p.body_inertia_yaw + M * l**2,
+        mgl=M * p.gravity * l,
+        m11_0=2 * b**2 * (m + p.wheel_inertia_axle / r**2) + 2 * p.wheel_inertia_diameter,
+        m11_s=p.body_inertia_roll + M * l**2,
+        m11_c=p.body_inertia_yaw,
+        m22=M + 2 * m + 2 * p.wheel_inertia_axle / r**2,
+        m33=p.body_inertia_pitch + M * l**2,
+        body_reaction=p.body_reaction,
+    )
+
+
+def input_forces(c: PlantConstants, tau_r, tau_l):
+    """B1 sat(u), three scalars: constant over a control period, so computed once per step."""
+    tau_r, tau_l = jnp.clip(tau_r, -c.lim, c.lim), jnp.clip(tau_l, -c.lim, c.lim)
+    return _map_b1(c, tau_r, tau_l)
+
+
+def _map_b1(c: PlantConstants, tau_r, tau_l):
+    q1 = c.b_r * (tau_r - tau_l)
+    q2 = (tau_r + tau_l) / c.r
+    q3 = -(tau_r + tau_l) if c.body_reaction else jnp.zeros_like(q2)
+    return q1, q2, q3
+
+
+def accel_fast(c: PlantConstants, alpha, omega, v, alpha_dot, uf, d, materialize=lambda x: x):
+    """`accel_scalars` with precomputed constants and input forces uf = B1 sat(u)."""
+    sa, ca = materialize(jnp.sin(alpha)), materialize(jnp.cos(alpha))
+    fr = c.neg_cf * ((v + c.b * omega) / c.r - alpha_dot)
+    fl = c.neg_cf * ((v - c.b * omega) / c.r - alpha_dot)
+    f1, f2, f3 = _map_b1(c, fr, fl)
+    h1 = omega * sa * (c.ml * v + 2 * alpha_dot * c.j * ca)
+    h2 = c.neg_ml * sa * (alpha_dot**2 + omega**2)
+    h3 = -sa * (c.mgl + omega**2 * c.j * ca)
+    q1 = uf[0] + f1 + d[0] - h1
+    q2 = uf[1] + f2 + d[1] - h2
+    q3 = uf[2] + f3 + d[2] - h3
+    m11 = c.m11_0 + c.m11_s * sa**2 + c.m11_c * ca**2
+    m23 = c.ml * ca
+    det = c.m22 * c.m33 - m23**2
+    return q1 / m11, (c.m33 * q2 - m23 * q3) / det, (c.m22 * q3 - m23 * q2) / det
 
 
 # ---------------------------------------------------------------- public array API

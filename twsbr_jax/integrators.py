@@ -69,17 +69,35 @@ def rk4(accel: Accel):
     """Classical 4th-order Runge-Kutta step."""
 
     def step(t, x: State, dt) -> State:
-        k1 = state_derivative(x, accel(t, x))
-        k2 = state_derivative(_axpy(dt / 2, k1, x), accel(t + dt / 2, _axpy(dt / 2, k1, x)))
-        x3 = _axpy(dt / 2, k2, x)
-        k3 = state_derivative(x3, accel(t + dt / 2, x3))
-        x4 = _axpy(dt, k3, x)
-        k4 = state_derivative(x4, accel(t + dt, x4))
-        return State(
-            *(xi + dt / 6 * (a + 2 * b + 2 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
-        )
+        return rk4_step(accel, t, x, dt)
 
     return step
+
+
+def _identity(v):
+    return v
+
+
+def rk4_step(accel: Accel, t, x: State, dt, materialize=_identity) -> State:
+    """One RK4 step. `materialize` is applied to the stage states' rates and tilt (the values
+    every later stage reads) so that XLA computes them once (see rollout.py); the default
+    identity gives the plain step. Same operations in the same order either way."""
+
+    def stage(a, k):
+        xs = _axpy(a, k, x)
+        return xs._replace(**{f: materialize(getattr(xs, f)) for f in _SHARED})
+
+    k1 = state_derivative(x, accel(t, x))
+    x2 = stage(dt / 2, k1)
+    k2 = state_derivative(x2, accel(t + dt / 2, x2))
+    x3 = stage(dt / 2, k2)
+    k3 = state_derivative(x3, accel(t + dt / 2, x3))
+    x4 = stage(dt, k3)
+    k4 = state_derivative(x4, accel(t + dt, x4))
+    return State(*(xi + dt / 6 * (a + 2 * b + 2 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)))
+
+
+_SHARED = ("theta", "alpha", "omega", "v", "alpha_dot")
 
 
 def semi_implicit_euler(accel: Accel):

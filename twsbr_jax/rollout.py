@@ -26,7 +26,7 @@ import numpy as np
 from . import controller as ctl
 from . import dynamics as dyn
 from .disturbances import Disturbance
-from .integrators import State, get_integrator
+from .integrators import State, get_integrator, rk4_step
 from .params import Params, validity_mask
 from .references import RefSample, flat_derivatives, lean_angle, time_derivatives
 
@@ -139,8 +139,17 @@ def _integrate_reference(reference, t, h, ref_int):
     return tuple(y + h / 6 * (ai + 4 * bi + ci) for y, ai, bi, ci in zip(ref_int, a, b, c))
 
 
-def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u):
+def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u, consts=None, materialize=None):
     fully = cfg.controller.mode == "fully-actuated"
+    if not fully and consts is not None:
+        # The hot path: constants precomputed per robot, B1 sat(u) once per control period.
+        uf = tuple(materialize(q) for q in dyn.input_forces(consts, u[0], u[1]))
+
+        def accel_fast(t, x: State):
+            d = disturbance.force(t)
+            return dyn.accel_fast(consts, x.alpha, x.omega, x.v, x.alpha_dot, uf, d, materialize)
+
+        return accel_fast
 
     def accel(t, x: State):
         d1, d2, d3 = disturbance.force(t)
@@ -149,6 +158,21 @@ def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u)
         return dyn.accel_scalars(plant, x.alpha, x.omega, x.v, x.alpha_dot, u[0], u[1], d1, d2, d3)
 
     return accel
+
+
+def _materializer(like):
+    """A function v -> v / one, with `one` a runtime array of ones shaped like `like`.
+
+    Why: XLA's CPU fusion pass copies every cheap producer into each consumer's loop (there is
+    no multi-output loop fusion on the CPU), so a value read by ten consumers, e.g. an RK4 stage,
+    is computed ten times per robot, and `optimization_barrier` is removed before fusion. A
+    division is "expensive" for the fusion pass, so its result is computed once and stored; by
+    a runtime 1 (XLA cannot fold it away) it is exact for every input, NaN and inf included, and
+    costs one vector division. Batched `like` (any carry entry) makes `one` batched, which keeps
+    XLA from rewriting the division by a broadcast scalar into a multiplication.
+    """
+    one = jax.lax.stop_gradient(1 + 0 * like)
+    return lambda v: v / one
 
 
 def _where_tree(pred, a, b):
@@ -171,26 +195,35 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
     # and reported by status; its numbers are discarded by the caller.
     plant = _where_tree(valid, plant, cp.nominal)
     limit = plant.torque_limit
+    # Loop invariants, computed once per robot rather than inside every fused loop of every step.
+    consts = dyn.plant_constants(plant)
 
     def control_step(carry: Carry, _):
         x, k = carry.x, carry.k
         t = k.astype(dtype) * tc
         ref = reference_sample(ccfg, cp.nominal, reference, t, carry.ref_int)
         meas = disturbance.measure(x, k) if cfg.sensor_noise else x
+        mat = _materializer(x.X)
         out = ctl.control(ccfg, cp, meas, ref, carry.integral)
-        accel = _plant_accel(cfg, plant, disturbance, out.u)
+        out = out._replace(u=tuple(mat(ui) for ui in out.u))
+        accel = _plant_accel(cfg, plant, disturbance, out.u, consts, mat)
         xn, ref_int = x, carry.ref_int
         for j in range(cfg.substeps):
             tj = t + j * cfg.dt
-            xn = step_fn(accel)(tj, xn, cfg.dt)
+            if cfg.integrator == "rk4":
+                xn = rk4_step(accel, tj, xn, cfg.dt, mat)
+            else:
+                xn = step_fn(accel)(tj, xn, cfg.dt)
             ref_int = _integrate_reference(reference, tj, cfg.dt, ref_int)
+        xn = State(*(mat(v) for v in xn))
         integral = tuple(i + tc * g for i, g in zip(carry.integral, out.integrand))
 
         alive = carry.status == OK
         finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in xn]))
         fell = finite & (jnp.abs(xn.alpha) > cfg.fall_angle)
         status = jnp.where(alive, jnp.where(finite, jnp.where(fell, FELL, OK), NONFINITE), carry.status)
-        accept = alive & finite
+        # Computed once and stored (as 0/1), not once per frozen field.
+        accept = mat(jnp.where(alive & finite, 1.0, 0.0).astype(dtype)) != 0
         x_new = _where_tree(accept, xn, x)
         integral = _where_tree(accept, integral, carry.integral)
         u = _where_tree(alive, out.u, carry.u_prev)
