@@ -60,9 +60,10 @@ from .rollout import (
 
 AXIS = "samples"
 
-# Robots per device and chunk. Measured on the 2-core CI machine (benchmarks/montecarlo_scale.py,
-# 5 s set-point, float32): 1024 -> 2048 -> 4096 per device gave similar throughput within noise
-# (see the benchmark's output); 2048 keeps the per-chunk latency (progress updates) low.
+# Robots per device and chunk. Measured on the 2-core CI machine (benchmarks/montecarlo_scale.py
+# --samples 16384 --chunks 512 1024 2048 4096; 5 s set-point, float32, 2 host devices):
+# 8.3, 7.1, 8.2, 8.4 M robot-steps/s, i.e. flat within the machine's noise from 512 up; 2048 is
+# in the flat region and still gives a progress update every ~2.5 s on long horizons.
 DEFAULT_CHUNK_PER_DEVICE = 2048
 
 # Robots per device are always a multiple of this. XLA:CPU vectorizes the batch axis (8 float32
@@ -75,6 +76,9 @@ MIN_LOCAL_BATCH = 8
 # Fixed size of the per-sample override table (poisoning, what-if studies): a fixed shape keeps
 # one compiled program whether or not overrides are used.
 MAX_OVERRIDES = 16
+
+# The id of the undrawn centre robot in `trajectories`.
+NOMINAL = -1
 
 # Metrics that are floats (everything summarize() returns but the status flags).
 FLAG_METRICS = ("fell", "status")
@@ -310,7 +314,7 @@ _MAX_COMPILED = 32
 def _compile(key, build, args):
     """(compiled program, seconds spent compiling: 0 when cached)."""
     leaves, tree = jax.tree.flatten(args)
-    full = (key, tree, tuple((np.shape(x), np.result_type(x)) for x in leaves))
+    full = (key, tree, tuple((np.shape(x), np.dtype(getattr(x, 'dtype', None) or np.result_type(x))) for x in leaves))
     if full in _COMPILED:
         return _COMPILED[full], 0.0
     t0 = time.perf_counter()
@@ -444,8 +448,13 @@ def _save_every(steps: int, points: int) -> int:
 def _trajectory_program(exp: Experiment, cfg: RolloutConfig, mesh: Mesh):
     def local(data, seed, ids, table):
         def one(i):
-            _, cp, ref, _, _ = data
-            s = _draw(exp, data, seed, i, table)
+            plant, cp, ref, dist, x0 = data
+            s = _draw(exp, data, seed, jnp.maximum(i, 0), table)
+            # NOMINAL (-1): the centre robot, undrawn (it keeps a drawn sensor-noise seed).
+            centre = unc.Sample(
+                plant, dist._replace(noise_seed=s.disturbance.noise_seed), x0, jax.tree.map(jnp.zeros_like, s.drawn)
+            )
+            s = jax.tree.map(lambda a, b: jnp.where(i == NOMINAL, a, b), centre, s)
             final, recs = rollout(cfg, s.params, cp, ref, s.disturbance, s.x0)
             return summarize(cfg, ref, final), recs, s.x0, unc.sampled_outputs(s)
 
@@ -468,7 +477,7 @@ def trajectories(
     """Full trajectories of the given sample ids (one compiled call on the local devices).
 
     Args:
-        ids: sample ids (any order, repeats allowed).
+        ids: sample ids (any order, repeats allowed); `NOMINAL` (-1) is the undrawn centre robot.
         points: about how many time points to record (a divisor of the step count is used;
             when the step count has none near it, the horizon is cut to a multiple of the
             recording interval, so the trajectory metrics can differ from the sweep's).
@@ -483,8 +492,8 @@ def trajectories(
     if not ids:
         return []
     for i in ids:
-        if not 0 <= i < 2**31:
-            raise ValueError(f"sample id {i} must be in [0, 2^31)")
+        if not (i == NOMINAL or 0 <= i < 2**31):
+            raise ValueError(f"sample id {i} must be in [0, 2^31) (or NOMINAL = -1)")
     every = _save_every(exp.cfg.steps, points)
     steps = exp.cfg.steps - exp.cfg.steps % every
     cfg = dataclasses.replace(exp.cfg, steps=steps, save_every=every)
@@ -522,10 +531,15 @@ class Replay(NamedTuple):
     metrics: dict
     sampled: dict
     trajectory: dict
+    nominal: dict | None = None
 
 
-def replay(exp: Experiment, seed: int, sample_id: int, *, points: int = 1000, overrides: dict | None = None) -> Replay:
-    """Re-run one sample from (seed, sample_id): its exact sweep metrics and its trajectory."""
+def replay(
+    exp: Experiment, seed: int, sample_id: int, *, points: int = 1000, overrides: dict | None = None,
+    with_nominal: bool = False,
+) -> Replay:
+    """Re-run one sample from (seed, sample_id): its exact sweep metrics and its trajectory
+    (and the centre robot's, recorded alongside, when `with_nominal`)."""
     seed = _check_seed(seed)
     if isinstance(sample_id, bool) or not isinstance(sample_id, (int, np.integer)) or not 0 <= sample_id < 2**31:
         raise ValueError(f"sample id {sample_id!r} must be an integer in [0, 2^31)")
@@ -540,8 +554,8 @@ def replay(exp: Experiment, seed: int, sample_id: int, *, points: int = 1000, ov
     ids, metrics, sampled = jax.tree.map(np.asarray, res)
     assert int(ids[0]) == sample_id
     pick = lambda t: {k: v[0] for k, v in t.items()}  # noqa: E731
-    traj = trajectories(exp, seed, [sample_id], points=points, overrides=overrides)[0]
-    return Replay(int(sample_id), seed, pick(metrics), pick(sampled), traj)
+    trajs = trajectories(exp, seed, [sample_id] + ([NOMINAL] if with_nominal else []), points=points, overrides=overrides)
+    return Replay(int(sample_id), seed, pick(metrics), pick(sampled), trajs[0], trajs[1] if with_nominal else None)
 
 
 # ----------------------------------------------------------- gradient sensitivity

@@ -12,7 +12,6 @@ Multi-process: start the same command once per process with --coordinator HOST:P
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -178,15 +177,6 @@ def run(args) -> int:
     return 0
 
 
-def _nominal_trajectory(exp, points):
-    """The centre robot (no uncertainty) with the same recording grid."""
-    from . import montecarlo as mc
-    from .uncertainty import UncertaintySpec
-
-    centre = dataclasses.replace(exp, spec=UncertaintySpec(disturbance_base=exp.spec.disturbance_base))
-    return mc.trajectories(centre, 0, [0], points=points)[0]
-
-
 def _plots(args, setup, exp, s, summary, out) -> list[str]:
     from . import montecarlo as mc
     from . import plots_montecarlo as pm
@@ -199,8 +189,8 @@ def _plots(args, setup, exp, s, summary, out) -> list[str]:
     points = 400
     band_ids = list(range(min(args.bands, args.samples)))
     worst_ids = [w["sample_id"] for w in summary["worst_samples"][:3]]
-    trajs = mc.trajectories(exp, args.seed, band_ids + worst_ids, points=points) if band_ids or worst_ids else []
-    nominal = _nominal_trajectory(exp, points)
+    trajs = mc.trajectories(exp, args.seed, band_ids + worst_ids + [mc.NOMINAL], points=points)
+    nominal = trajs.pop()
     band_trajs = [tr for tr in trajs[: len(band_ids)] if int(s["status"][tr["sample_id"]]) != mc.INVALID]
     if band_trajs:
         pm.percentile_bands(band_trajs, out / "percentile_bands.png", nominal)
@@ -258,7 +248,7 @@ def _replay(args, setup, exp, out: Path) -> int:
     from .io import write_json_atomic, write_npz_atomic
     from .rollout import STATUS_NAMES
 
-    rep = mc.replay(exp, args.seed, args.replay)
+    rep = mc.replay(exp, args.seed, args.replay, with_nominal=not args.no_plots)
     if jax.process_index() != 0:
         return 0
     d = out / f"replay_{args.replay}"
@@ -277,7 +267,7 @@ def _replay(args, setup, exp, out: Path) -> int:
     tr = rep.trajectory
     write_npz_atomic(d / "trajectory.npz", **{k: np.asarray(v) for k, v in tr.items() if k not in ("metrics", "sampled")})
     if not args.no_plots:
-        pm.replay_plot(tr, d / "replay.png", _nominal_trajectory(exp, 1000))
+        pm.replay_plot(tr, d / "replay.png", rep.nominal)
     print(
         f"replay of sample {args.replay} (seed {args.seed}): {metrics['status']}, "
         f"max position error {float(rep.metrics['max_position_error_m']):.6g} m, "

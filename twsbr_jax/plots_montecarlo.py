@@ -177,8 +177,8 @@ def worst_replays(trajs: list[dict], path, nominal: dict | None = None, metric: 
     axes[2].set_title("tilt")
     for a in axes:
         a.grid(alpha=0.3)
-    axes[1].legend(fontsize=7, loc="upper left")
-    axes[0].legend(fontsize=7, loc="best")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8, bbox_to_anchor=(0.5, -0.08))
     fig.suptitle("worst-case samples, replayed from (seed, sample id)")
     _save(fig, path)
 

@@ -1,0 +1,81 @@
+"""Monte Carlo scaling benchmark: throughput and peak memory of `montecarlo.run_sweep`.
+
+    python benchmarks/montecarlo_scale.py                      # 4096 and 100 000 samples, 5 s set-point
+    python benchmarks/montecarlo_scale.py --samples 4096 --chunks 1024 2048 4096   # chunk sweep (per device)
+
+Each configuration runs in a fresh process so that its peak resident memory (getrusage maxrss,
+which counts XLA's buffers; tracemalloc would not) is its own. Compilation is timed apart and
+excluded from the throughput. Prints one JSON line per configuration and writes them to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+
+def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) -> dict:
+    import resource
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    from twsbr_jax import montecarlo as mc  # first: it exposes one XLA host device per core
+
+    import jax
+    from twsbr_jax.params import Params
+    from twsbr_jax.scenarios import scenario
+
+    sc = scenario("setpoint", None, duration)
+    exp = mc.make_experiment(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0)
+    n_dev = jax.device_count()
+    chunk = None if chunk_per_device is None else chunk_per_device * n_dev
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    r = mc.run_sweep(exp, samples, seed, chunk=chunk, progress=False)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    s = r.samples
+    return {
+        "samples": samples,
+        "duration_s": duration,
+        "steps_per_robot": exp.robot_steps,
+        "devices": n_dev,
+        "device_kind": jax.devices()[0].device_kind,
+        "chunk": r.chunk,
+        "compile_seconds": round(r.compile_seconds, 2),
+        "wall_seconds": round(r.wall_seconds, 2),
+        "samples_per_second": round(r.samples_per_second, 1),
+        "robot_steps_per_second": round(r.steps_per_second),
+        "peak_rss_MiB": round(rss, 1),
+        "peak_rss_before_sweep_MiB": round(rss_before, 1),
+        "success_rate": float((s["status"] == 0).mean()),
+        "dtype": "float32",
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, nargs="+", default=[4096, 100_000])
+    ap.add_argument("--chunks", type=int, nargs="+", default=[0], help="robots per device per chunk (0: default)")
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="montecarlo_scale.json")
+    ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one:
+        print(json.dumps(one(a.samples[0], a.chunks[0] or None, a.duration, a.seed)))
+        return
+    rows = []
+    for n in a.samples:
+        for c in a.chunks:
+            cmd = [sys.executable, __file__, "--one", "--samples", str(n), "--chunks", str(c),
+                   "--duration", str(a.duration), "--seed", str(a.seed)]
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1]
+            print(out, flush=True)
+            rows.append(json.loads(out))
+    with open(a.out, "w") as f:
+        json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
