@@ -50,6 +50,7 @@ class LM:
         import optimistix as optx
 
         self.pr = problem
+        _ = problem.residual_scale  # concrete, before anything is traced
         self.solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
         self.fn = lambda y, args: (problem.residuals(y), None)
         self._eqx = eqx
@@ -62,7 +63,7 @@ class LM:
             grad = 2.0 * state.f_info.jac.transpose().mv(r)
             return y, state, jnp.sum(r**2), jnp.linalg.norm(grad), done
 
-        self._step = eqx.filter_jit(step)
+        self._step = problem.cache.setdefault("lm", eqx.filter_jit(step))
 
     def warmup(self, st):
         """Compile the step (run once on a copy, result discarded)."""
@@ -117,7 +118,7 @@ class Adam:
             upd, state = opt.update(g, state, z)
             return optax.apply_updates(z, upd), state, jnp.exp(logv), jnp.linalg.norm(g)
 
-        self._step = jax.jit(step)
+        self._step = problem.cache.setdefault(("adam", iterations, lr, clip), jax.jit(step))
 
     def init(self, z0):
         z = jnp.asarray(z0, self.pr.dtype)

@@ -163,12 +163,21 @@ class Problem:
         self.loss_value = jax.jit(self.train_value)
         self.loss_population = jax.jit(jax.vmap(self.train_value))
         self.loss_value_and_grad = jax.jit(value_and_fwd_grad(lambda z: jnp.log(self.train_value(z))))
-        # LM works in units of the starting objective: sum(rho^2) = 1 at z0, so the damping of
-        # the first step (lambda = 1 against J^T J = O(1)) is neither negligible nor dominant.
-        self.residual_scale = float(1.0 / np.sqrt(max(float(self.loss_value(jnp.zeros(self.gmap.size, self.dtype))), 1e-300)))
         self.residuals = materialized_jacfwd(lambda z: self.residual_scale * self.train_residuals(z))
+        self._residual_scale = None
+        self.cache = {}  # compiled method steps, shared by runs on this problem (resume, benchmarks)
         self.validate = jax.jit(self.val_value)
         self._evaluate = jax.jit(self._eval_batch)
+
+    @property
+    def residual_scale(self) -> float:
+        """1 / sqrt(objective at z0): LM works in units of the starting objective (sum(rho^2) = 1
+        at z0), so the damping of its first step (lambda = 1 against J^T J = O(1)) is neither
+        negligible nor dominant."""
+        if self._residual_scale is None:
+            v = float(self.loss_value(jnp.zeros(self.gmap.size, self.dtype)))
+            self._residual_scale = float(1.0 / np.sqrt(max(v, 1e-300))) if np.isfinite(v) else 1.0
+        return self._residual_scale
 
     # ------------------------------------------------------------------ single robots
     def _final(self, z, plant, cfg):

@@ -1,0 +1,209 @@
+"""The gain tuner (tuning/): shipped gains, fall-safe loss, gradients, robustness of the
+optimisation, checkpoint/resume.
+
+The cvar-vs-nominal robustness comparison and the wall-time comparison with CMA-ES are
+benchmarks (benchmarks/tuning_vs_cmaes.py), not timed tests.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import twsbr_jax as tw
+from twsbr_jax.cli import TUNED_GAINS
+from twsbr_jax.scenarios import scenario
+from tuning.loss import cvar_exact, cvar_smooth
+from tuning.optimize import tune
+from tuning.params import GainMap
+from tuning.problem import Problem, ProblemSpec
+
+PAPER = tw.Params.paper()
+
+
+# ------------------------------------------------------------------ parameterization
+def test_parameterization_keeps_stability_conditions():
+    g0 = tw.Gains.default(PAPER)
+    gm = GainMap(g0, PAPER)
+    cmax = float(tw.critical_c(PAPER))
+    rng = np.random.default_rng(0)
+    for z in [np.zeros(gm.size), *rng.normal(0, 5, (50, gm.size)), np.full(gm.size, 50.0), np.full(gm.size, -50.0)]:
+        g = gm.decode(jnp.asarray(z))
+        lam = np.asarray(g.lam, float)
+        assert np.all(lam > 0) and lam[2] > lam[1]
+        assert 0 < float(g.c) < cmax
+        for k in ("kp", "ki", "kr"):
+            assert np.all(np.asarray(getattr(g, k), float) > 0)
+        assert float(g.phi) > 0
+    z = rng.normal(0, 1, gm.size)
+    np.testing.assert_allclose(gm.encode(gm.gains(z)), z, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(gm.encode(g0), 0.0, atol=1e-12)
+
+
+def test_cvar_helpers():
+    x = jnp.arange(1.0, 101.0)
+    # mean of the worst 10 of 1..100 is 95.5; the RU estimator at the empirical quantile
+    # (90.1 by linear interpolation) gives 90.1 + (0.9 + ... + 9.9) / 100 / 0.1 = 95.5 too
+    assert abs(float(cvar_exact(x, 0.9)) - 95.5) < 1e-9
+    # smoothing only adds (softplus >= hinge), by at most kappa t log 2 / (1 - level) per sample mean
+    s = float(cvar_smooth(x, 0.9, 0.01))
+    assert float(cvar_exact(x, 0.9)) <= s <= float(cvar_exact(x, 0.9)) + 0.01 * 90.1 * math.log(2) / 0.1
+
+
+# ------------------------------------------------------------------ shipped gains
+def _tuned():
+    with open(TUNED_GAINS) as f:
+        d = json.load(f)
+    return tw.Gains.from_dict(d), d["meta"]
+
+
+def test_shipped_gains_record_their_command():
+    _, meta = _tuned()
+    assert meta["command"].startswith("twsbr tune ")
+    assert meta["preset"] == "paper" and meta["objective"] in ("nominal", "mean", "cvar")
+
+
+@pytest.mark.parametrize("switching", ["sat", "tanh"])
+def test_shipped_gains_meet_paper_claim(switching):
+    """Paper figure eight, nominal plant, 1 ms: max position error after 5 s <= 2 mm (the
+    paper's claim), with the switching function used for tuning (tanh) and the default (sat)."""
+    gains, _ = _tuned()
+    sc = scenario("figure8")
+    res = tw.simulate(PAPER, sc.reference, gains=gains, switching=switching, duration=sc.duration,
+                      dt=1e-3, save_every=0, dtype=jnp.float64)
+    assert int(res.metrics["status"]) == tw.OK
+    assert float(res.metrics["max_position_error_after_settle_m"]) <= 2e-3
+
+
+def test_shipped_gains_cost_ten_times_below_default():
+    """The tuning loss (default weights, full 40 s horizon, 1 ms, float64) of the shipped gains
+    is at least 10x below that of the default gains."""
+    gains, meta = _tuned()
+    pr = Problem(ProblemSpec(objective="nominal", dtype="float64", switching=meta["switching_while_tuning"]))
+    c_default = float(pr.validate(jnp.zeros(pr.gmap.size)))
+    c_tuned = float(pr.validate(jnp.asarray(pr.gmap.encode(gains))))
+    assert math.isfinite(c_tuned) and c_tuned > 0
+    assert c_default / c_tuned >= 10.0, (c_default, c_tuned)
+
+
+# ------------------------------------------------------------------ short-horizon problems
+@pytest.fixture(scope="module")
+def short_problem():
+    """Nominal paper figure eight, first 1.5 s, float64."""
+    return Problem(ProblemSpec(objective="nominal", dtype="float64", duration=1.5))
+
+
+def test_gradient_matches_central_differences(short_problem):
+    pr = short_problem
+    rng = np.random.default_rng(1)
+    z = jnp.asarray(rng.normal(0, 0.3, pr.gmap.size))
+    val, grad = pr.loss_value_and_grad(z)  # d log(objective) / dz, forward mode
+    f = lambda zz: float(jnp.log(pr.loss_value(zz)))  # noqa: E731
+    assert abs(float(val) - f(z)) < 1e-12
+    h = 1e-5
+    fd = np.array([(f(z.at[i].add(h)) - f(z.at[i].add(-h))) / (2 * h) for i in range(pr.gmap.size)])
+    # central differences: truncation O(h^2 f''') ~ 1e-10 and round-off ~ 1e-16 / h ~ 1e-11 for
+    # an O(1) log-loss; 1e-6 relative to the largest component leaves margin for both.
+    np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
+    # the LM residual Jacobian (materialised forward mode) agrees with the same gradient:
+    # d sum(rho^2) = 2 J^T rho, and sum(rho^2) ~ the streaming loss (decimated), so compare
+    # against central differences of sum(rho^2) itself.
+    r = jax.jit(pr.residuals)
+    jac = jax.jit(jax.jacfwd(pr.residuals))(z)
+    g_ls = 2 * jac.T @ r(z)
+    s = lambda zz: float(jnp.sum(r(zz) ** 2))  # noqa: E731
+    fd_ls = np.array([(s(z.at[i].add(h)) - s(z.at[i].add(-h))) / (2 * h) for i in range(pr.gmap.size)])
+    np.testing.assert_allclose(np.asarray(g_ls), fd_ls, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd_ls)))
+
+
+def _falling_problem(objective="nominal", **kw):
+    """Default gains (c = 4) on a paper robot whose wheels have a tenth of the nominal inertia
+    (the plant's own bound 1/a drops to 3.06 < c, so the sigma surface is unstable for it),
+    paper scenario 1 (0.1 rad start): the robot falls, with torques far from any limit."""
+    plant = tw.Params.paper(wheel_inertia_axle=0.005)
+    spec = ProblemSpec(scenario="setpoint", objective=objective, dtype="float64", duration=3.0, **kw)
+    return Problem(spec, plant=plant)
+
+
+@pytest.fixture(scope="module")
+def falling_problem():
+    return _falling_problem()
+
+
+def test_fall_gives_finite_loss_with_useful_gradient(falling_problem):
+    pr = falling_problem
+    z = jnp.zeros(pr.gmap.size)
+    ev = pr.evaluate(z)
+    assert int(ev.status[0]) == tw.FELL
+    logv, g = pr.loss_value_and_grad(z)
+    assert np.isfinite(float(logv)) and np.all(np.isfinite(np.asarray(g)))
+    gn = float(jnp.linalg.norm(g))
+    assert gn > 0
+    # useful: a small step against the gradient lowers the loss
+    lower = float(pr.loss_value(z - 0.05 * g / gn))
+    assert lower < float(jnp.exp(logv))
+
+
+@pytest.mark.parametrize("method", ["lm", "adam"])
+def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
+    pr = falling_problem
+    res = tune(pr, method, 6, progress=False, patience=100, method_kwargs={"lr": 0.1})
+    h = res["history"]
+    assert res["best_val"] < h[0]["val"]
+    for rec in h:
+        assert all(math.isfinite(v) for v in rec["gains"].values())
+    g = pr.gmap.gains(res["best_z"])  # validated Gains: finite, positive, stable by construction
+    assert 0 < float(g.c) < float(tw.critical_c(pr.nominal))
+
+
+def test_resume_continues_where_it_stopped(short_problem, tmp_path):
+    pr = short_problem
+    full = tune(pr, "lm", 4, out_dir=tmp_path / "a", checkpoint_every=2, progress=False, patience=100)
+    part = tune(pr, "lm", 2, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, patience=100)
+    assert part["iterations"] == 2
+    resumed = tune(pr, "lm", 4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, patience=100,
+                   resume=True)
+    assert resumed["iterations"] == 4 and len(resumed["history"]) == len(full["history"]) == 5
+    for a, b in zip(full["history"], resumed["history"]):
+        assert a["iteration"] == b["iteration"]
+        np.testing.assert_allclose(a["loss"], b["loss"], rtol=1e-12)
+        np.testing.assert_allclose(list(a["gains"].values()), list(b["gains"].values()), rtol=1e-12)
+    np.testing.assert_allclose(full["best_z"], resumed["best_z"], rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="different run"):
+        tune(pr, "adam", 4, out_dir=tmp_path / "b", progress=False, resume=True)
+
+
+def test_cvar_objective_and_heldout_batch_are_disjoint():
+    pr = Problem(ProblemSpec(objective="cvar", samples=4, val_samples=3, dtype="float64", duration=0.5, save_every=5))
+    tr, va = pr.train_plants.body_mass, pr.val_plants.body_mass
+    assert tr.shape == (4,) and va.shape == (3,)
+    assert not np.any(np.isin(np.asarray(va), np.asarray(tr)))
+    assert np.all(np.abs(np.asarray(tr) / PAPER.body_mass - 1) <= 0.2 + 1e-12)
+    z = jnp.zeros(pr.gmap.size)
+    # LM residuals reproduce the smooth CVaR of the decimated per-robot losses
+    r = pr.residuals(z) / pr.residual_scale
+    assert np.isfinite(float(jnp.sum(r**2)))
+    np.testing.assert_allclose(float(jnp.sum(r**2)), float(pr.loss_value(z)), rtol=0.05)
+
+
+@pytest.mark.slow
+def test_cli_tune_writes_outputs(tmp_path):
+    from twsbr_jax.cli import main
+
+    out = tmp_path / "t"
+    rc = main(["tune", "--scenario", "figure8", "--duration", "6", "--iterations", "2", "--out", str(out),
+               "--no-progress", "--dtype", "float64"])
+    assert rc == 0
+    for f in ("gains.json", "history.json", "loss.png", "gains.png", "before_after.png", "checkpoint.pkl"):
+        assert (out / f).exists(), f
+    g = tw.load_gains(out / "gains.json", PAPER)
+    assert g.c > 0
+    hist = json.loads((out / "history.json").read_text())
+    assert len(hist["history"]) == 3
+    assert {"loss", "val", "grad_norm", "gains", "wall_s"} <= set(hist["history"][1])
+    assert main(["tune", "--out", str(tmp_path / "none"), "--resume", "--duration", "2"]) == 2
