@@ -775,6 +775,18 @@ def summarize_samples(
                 row[f"spearman_{m}"] = None
             else:
                 row[f"spearman_{m}"] = _finite_or_none(spearmanr(x, y).statistic)
+        # The controller keeps the nominal model, so errors often grow with the mismatch in
+        # either direction (a U shape that a plain rank correlation misses): rank against
+        # |p - nominal| too.
+        centre = float(getattr(nominal, f)) if nominal is not None and f in field_names() else None
+        for m in dict.fromkeys((metric, sensitivity_metric)):
+            key = f"spearman_absdev_{m}"
+            if centre is None or m not in samples or n_ok < 3:
+                row[key] = None
+                continue
+            dev = np.abs(x - centre)
+            y = np.asarray(samples[m], float)[ok]
+            row[key] = _finite_or_none(spearmanr(dev, y).statistic) if np.ptp(dev) > 0 and np.ptp(y) > 0 else None
         # Success against the parameter over every simulated sample (a point-biserial rank view).
         sim = status != INVALID
         xs, ys = np.asarray(samples[f], float)[sim], ok[sim].astype(float)
@@ -788,9 +800,13 @@ def summarize_samples(
 
 
 def rank_sensitivity(sens: dict, metric: str) -> list[str]:
-    """Uncertain quantities by decreasing |Spearman rho| with the metric (None counts as 0)."""
-    key = f"spearman_{metric}"
-    return sorted(sens, key=lambda f: -abs(sens[f].get(key) or 0.0))
+    """Uncertain quantities by decreasing rank correlation with the metric: the larger of
+    |rho(p, metric)| and |rho(|p - nominal|, metric)| (None counts as 0)."""
+
+    def score(f):
+        return max(abs(sens[f].get(f"spearman_{metric}") or 0.0), abs(sens[f].get(f"spearman_absdev_{metric}") or 0.0))
+
+    return sorted(sens, key=lambda f: -score(f))
 
 
 def gradient_summary(g: Gradients, samples: dict) -> dict:
@@ -807,7 +823,8 @@ def gradient_summary(g: Gradients, samples: dict) -> dict:
             "effect_per_std": _finite_or_none(np.mean(np.abs(col[fin])) * std) if fin.any() else None,
             "samples": int(fin.sum()),
         }
-    return {"metric": g.metric, "samples": int(len(g.ids)), "per_field": out}
+    ranking = sorted(out, key=lambda f: -(out[f]["effect_per_std"] or 0.0))
+    return {"metric": g.metric, "samples": int(len(g.ids)), "per_field": out, "ranking": ranking}
 
 
 def _jsonable_value(v):

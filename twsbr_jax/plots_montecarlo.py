@@ -114,7 +114,7 @@ def percentile_bands(trajs: list[dict], path, nominal: dict | None = None) -> No
     a2.set_xlabel("time [s]")
     for a in (a1, a2):
         a.grid(alpha=0.3)
-        a.legend(loc="upper right", fontsize=8, ncol=2)
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     a1.set_title(f"percentile bands of {len(trajs)} sampled robots ({n_fail} not ok, frozen at their fall)")
     _save(fig, path)
 
@@ -191,12 +191,14 @@ def sensitivity(summary: dict, path) -> None:
         return
     metric = summary["metric"]
     rho = [sens[f].get(f"spearman_{metric}") or 0.0 for f in fields]
+    rho_dev = [sens[f].get(f"spearman_absdev_{metric}") or 0.0 for f in fields]
     grad = summary.get("gradient_sensitivity", {}).get("per_field", {})
     gm = summary.get("gradient_sensitivity", {}).get("metric", "rms_position_error_m")
     eff = [(grad.get(f, {}).get("effect_per_std") or 0.0) for f in fields]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 0.45 * len(fields) + 1.8), sharey=True)
     y = np.arange(len(fields))
-    a1.barh(y, rho, color=["tab:red" if r > 0 else "tab:blue" for r in rho], label="Spearman ρ")
+    a1.barh(y + 0.2, rho, height=0.4, color="tab:blue", label="ρ(p, metric)")
+    a1.barh(y - 0.2, rho_dev, height=0.4, color="tab:orange", label="ρ(|p − nominal|, metric)")
     a1.set_yticks(y, fields)
     a1.set_xlabel(f"Spearman rank correlation with {metric} [-]")
     a1.axvline(0, color="k", lw=0.8)
