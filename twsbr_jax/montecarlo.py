@@ -687,6 +687,7 @@ def summarize_samples(
     sensitivity_metric: str = "rms_position_error_m",
     worst: int = 5,
     nominal: Params | None = None,
+    centres: dict | None = None,
 ) -> dict:
     """Study summary from per-sample arrays (a SweepResult's `samples`, or samples.npz).
 
@@ -700,7 +701,9 @@ def summarize_samples(
         sensitivity_metric: a second metric for the rank correlations (the smooth one the
             gradients use).
         worst: how many worst samples to list.
-        nominal: the plant at the centre, to report worst samples' relative deviations.
+        nominal: the plant at the centre, to report worst samples' relative deviations and to
+            rank against |p - nominal|.
+        centres: centres of the other sampled quantities (`uncertainty.centres`), same use.
 
     Returns:
         A JSON-ready dict; see the keys below (ARCHITECTURE.md lists the required ones).
@@ -778,7 +781,12 @@ def summarize_samples(
         # The controller keeps the nominal model, so errors often grow with the mismatch in
         # either direction (a U shape that a plain rank correlation misses): rank against
         # |p - nominal| too.
-        centre = float(getattr(nominal, f)) if nominal is not None and f in field_names() else None
+        if centres is not None and f in centres:
+            centre = centres[f]
+        elif nominal is not None and f in field_names():
+            centre = float(getattr(nominal, f))
+        else:
+            centre = None
         for m in dict.fromkeys((metric, sensitivity_metric)):
             key = f"spearman_absdev_{m}"
             if centre is None or m not in samples or n_ok < 3:

@@ -146,7 +146,9 @@ def run(args) -> int:
         return 0
     s = res.samples
     uncertain = spec.param_fields + spec.randomized_outputs
-    summary = mc.summarize_samples(s, uncertain=uncertain, nominal=setup.plant, worst=args.worst)
+    from .uncertainty import centres
+
+    summary = mc.summarize_samples(s, uncertain=uncertain, nominal=setup.plant, centres=centres(spec), worst=args.worst)
 
     ok_ids = np.asarray(s["sample_id"])[np.asarray(s["status"]) == mc.OK][: args.grad_samples]
     if len(ok_ids) and spec.param_fields:
@@ -225,10 +227,19 @@ def _print_summary(args, exp, res, summary, out, pngs) -> None:
     ]
     rank = summary["sensitivity_ranking"][:3]
     if rank:
-        key = f"spearman_{summary['metric']}"
-        lines.append("  most sensitive: " + ", ".join(
-            f"{f} (rho {summary['sensitivity'][f][key]:+.2f})" if summary["sensitivity"][f][key] is not None else f
-            for f in rank))
+        m = summary["metric"]
+
+        def rho(f):
+            r = summary["sensitivity"][f]
+            a, b = r.get(f"spearman_{m}"), r.get(f"spearman_absdev_{m}")
+            return f"rho {a:+.2f}" + (f", vs |deviation| {b:+.2f}" if b is not None else "") if a is not None else "n/a"
+
+        lines.append("  most sensitive (rank correlation): " + "; ".join(f"{f} ({rho(f)})" for f in rank))
+    g = summary.get("gradient_sensitivity")
+    if g:
+        lines.append("  largest gradient effect per std: " + ", ".join(
+            f"{f} ({g['per_field'][f]['effect_per_std']:.2g} m)" for f in g["ranking"][:3]
+            if g["per_field"][f]["effect_per_std"] is not None))
     if summary["worst_samples"]:
         w = summary["worst_samples"][0]
         lines.append(f"  worst: sample {w['sample_id']} ({w['status']}); re-run it with --replay {w['sample_id']}")

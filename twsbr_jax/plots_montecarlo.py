@@ -155,6 +155,7 @@ def _traj_axes(axes, tr, color, name, lw=1.2, ls="-"):
 def worst_replays(trajs: list[dict], path, nominal: dict | None = None, metric: str = "max_position_error_m") -> None:
     """Path, position error and tilt of the worst samples (and the nominal robot)."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    fig.subplots_adjust(wspace=0.3)
     colors = plt.cm.autumn(np.linspace(0, 0.7, max(len(trajs), 1)))
     ref = None
     for tr, col in zip(trajs, colors):

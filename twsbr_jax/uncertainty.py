@@ -371,3 +371,11 @@ def sampled_outputs(s: Sample) -> dict:
     """The per-sample values reported with the metrics: every Params field by name, then the
     randomized disturbance and initial-state quantities."""
     return {**{n: getattr(s.params, n) for n in field_names()}, **s.drawn}
+
+
+def centres(spec: UncertaintySpec) -> dict:
+    """The centre of each randomized non-Params output: the middle of a disturbance range, 0 for
+    an initial-state offset (the reference point of the |deviation| rank correlation)."""
+    out = {f"disturbance_{n}": (lo + hi) / 2 for n, (lo, hi) in spec.disturbance_ranges}
+    out.update({f"initial_{n}": 0.0 for n, _ in spec.initial})
+    return out
