@@ -255,9 +255,9 @@ def test_cli_summary_equals_numpy_on_samples_npz_and_replay(tmp_path, exp, sweep
     assert tr["state"].shape[1] == 8 and tr["t"].size == tr["state"].shape[0]
 
 
-def test_gradient_matches_central_differences():
+def test_gradient_matches_central_differences_and_reverse_mode():
     """d rms_position_error / d p by jax.jacfwd through the simulator vs central differences
-    of the sweep itself (float64, forced values through the override table)."""
+    of the sweep itself (float64, forced values through the override table), and vs jax.grad."""
     e = experiment(0.3, dtype=jnp.float64)
     ids, fields = [0, 1], ("com_height", "body_mass")
     g = mc.gradient_sensitivity(e, SEED, ids, fields=fields)
@@ -275,14 +275,10 @@ def test_gradient_matches_central_differences():
             # saturated switching law makes the metric only piecewise smooth, so allow 1e-5.
             assert g.grads[k, j] == pytest.approx(fd, rel=1e-5), (f, sid)
             assert abs(fd) > 1e-6  # a real sensitivity, not 0 == 0
-
-
-@pytest.mark.slow
-def test_reverse_mode_gradient_equals_forward_mode():
-    e = experiment(0.3, dtype=jnp.float64)
-    fw = mc.gradient_sensitivity(e, SEED, [0, 1, 2], mode="forward")
-    rv = mc.gradient_sensitivity(e, SEED, [0, 1, 2], mode="reverse")
-    np.testing.assert_allclose(rv.grads, fw.grads, rtol=1e-9, atol=1e-14)
+    # jax.grad (reverse mode) is the same derivative: equal up to float64 summation order.
+    rv = mc.gradient_sensitivity(e, SEED, ids, fields=fields, mode="reverse")
+    np.testing.assert_allclose(rv.grads, g.grads, rtol=1e-9, atol=1e-14)
+    np.testing.assert_array_equal(rv.value, g.value)
 
 
 # ------------------------------------------------------------------ the spec

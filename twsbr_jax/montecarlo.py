@@ -832,7 +832,11 @@ def gradient_summary(g: Gradients, samples: dict) -> dict:
             "samples": int(fin.sum()),
         }
     ranking = sorted(out, key=lambda f: -(out[f]["effect_per_std"] or 0.0))
-    return {"metric": g.metric, "samples": int(len(g.ids)), "per_field": out, "ranking": ranking}
+    finite_rows = int(np.isfinite(g.grads).all(axis=1).sum()) if g.grads.size else 0
+    return {
+        "metric": g.metric, "samples": int(len(g.ids)), "finite_samples": finite_rows,
+        "note": "non-finite gradients are excluded from the means", "per_field": out, "ranking": ranking,
+    }
 
 
 def _jsonable_value(v):
