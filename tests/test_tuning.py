@@ -41,7 +41,10 @@ def test_parameterization_keeps_stability_conditions():
             assert np.all(np.asarray(getattr(g, k), float) > 0)
         assert float(g.phi) > 0
     z = rng.normal(0, 1, gm.size)
-    np.testing.assert_allclose(gm.encode(gm.gains(z)), z, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(gm.encode(gm.gains(z)), z, rtol=1e-7, atol=1e-7)
+    # the box: every gain within e^3 of its start, c at most 0.954 / a (a stability margin)
+    g = gm.decode(jnp.full(gm.size, 1e3))
+    assert float(g.c) <= 0.955 * cmax and float(g.kp[1]) <= math.exp(3) * g0.kp[1] * (1 + 1e-9)
     np.testing.assert_allclose(gm.encode(g0), 0.0, atol=1e-12)
 
 

@@ -188,7 +188,7 @@ def run(args) -> int:
                                              "summary": summary, "history": res["history"]})
     if not args.no_plots:
         ttl = f"{args.method} on {args.scenario}, objective {args.objective}"
-        plots.plot_loss(res["history"], out / "loss.png", ttl)
+        plots.plot_loss(res["history"], out / "loss.png", ttl, held_out=args.objective != "nominal")
         plots.plot_gains(res["history"], out / "gains.png", f"gains over iterations ({ttl})")
         before, after = sims[args.switching]
         plots.plot_before_after(before.trajectory, after.trajectory, out / "before_after.png",

@@ -45,13 +45,21 @@ def _finite(x) -> bool:
 class LM:
     name = "lm"
 
-    def __init__(self, problem: Problem, rtol: float = 1e-5, atol: float = 1e-12):
+    def __init__(self, problem: Problem, rtol: float = 1e-5, atol: float = 1e-12, high_cutoff: float = 0.75,
+                 high_constant: float = 3.0):
         import equinox as eqx
         import optimistix as optx
 
         self.pr = problem
         _ = problem.residual_scale  # concrete, before anything is traced
-        self.solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        # optimistix's default trust region only widens (less damping) when the actual reduction
+        # is >= 0.99 of the predicted one, which on this problem almost never happens: the damping
+        # then stays near its start and LM crawls like damped gradient descent along the valley
+        # towards the stability boundary. The textbook update (widen by 3 when the ratio is > 0.75,
+        # Nocedal & Wright, Alg. 4.1) converges several times faster here.
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        self.solver = eqx.tree_at(lambda s: s.search, solver,
+                                  optx.ClassicalTrustRegion(high_cutoff=high_cutoff, high_constant=high_constant))
         self.fn = lambda y, args: (problem.residuals(y), None)
         self._eqx = eqx
         solver, fn = self.solver, self.fn
@@ -63,7 +71,7 @@ class LM:
             grad = 2.0 * state.f_info.jac.transpose().mv(r)
             return y, state, jnp.sum(r**2), jnp.linalg.norm(grad), done
 
-        self._step = problem.cache.setdefault("lm", eqx.filter_jit(step))
+        self._step = problem.cache.setdefault(("lm", rtol, atol, high_cutoff, high_constant), eqx.filter_jit(step))
 
     def warmup(self, st):
         """Compile the step (run once on a copy, result discarded)."""
@@ -186,7 +194,7 @@ class CMAES:
 
 def make_method(name: str, problem: Problem, iterations: int, seed: int = 0, **kw):
     if name == "lm":
-        return LM(problem, **{k: v for k, v in kw.items() if k in ("rtol", "atol")})
+        return LM(problem, **{k: v for k, v in kw.items() if k in ("rtol", "atol", "high_cutoff", "high_constant")})
     if name == "adam":
         return Adam(problem, iterations, **{k: v for k, v in kw.items() if k in ("lr", "clip")})
     if name == "cmaes":

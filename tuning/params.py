@@ -7,10 +7,20 @@ Free vector z (unconstrained, z = 0 at the start gains g0) -> Gains:
     c         = (1/a) sigmoid(z + logit(c0 a))   (so 0 < c < 1/a always; underactuated only)
     kp_i, ki_i, kr_i, phi = value0 exp(z)     (positive; log scale, so z steps are relative)
 
+where z enters through the smooth box  u = Z_MAX tanh(z / Z_MAX)  (u ~ z near the start): every
+gain stays within a factor e^3 ~ 20 of its start value, and c within sigmoid(3 + logit(c0 a))
+of 1/a (0.954 / a from the default c0 = 0.51 / a), a stability margin against model error.
+
+Why a box: on the nominal plant the controller's own model is exact, so the loss keeps falling
+as c -> 1/a (the forward-force gain 1/beta blows up) or as every feedback gain -> 0 (pure
+feed-forward tracks an exact model perfectly): the nominal objective's infimum lies on the edge
+of the stable set or at zero feedback, and an unconstrained optimiser (CMA-ES in particular)
+walks there. Gains that ride the stability boundary lose a large fraction of robots to a +-20 %
+parameter error (measured: benchmarks/tuning_vs_cmaes.py), so the margin is part of the design.
+
 In underactuated mode the tuned entries of kp/ki/kr are [0] (yaw) and [1] (sigma); entry 2 is
 unused by the controller and stays at g0. In fully-actuated mode all three entries are tuned
-and c (unused) stays at g0. z is clipped to +-Z_MAX (a factor e^8 ~ 3000 either way), a hard
-safety net that a sane run never touches.
+and c (unused) stays at g0.
 """
 
 from __future__ import annotations
@@ -23,7 +33,7 @@ import numpy as np
 
 import twsbr_jax as tw
 
-Z_MAX = 8.0
+Z_MAX = 3.0
 
 
 def _logit(p):
@@ -58,7 +68,7 @@ class GainMap:
 
     def decode(self, z) -> tw.Gains:
         """Gains (traced leaves) from z (shape (size,)); works under jit/vmap/jacfwd."""
-        z = jnp.clip(jnp.asarray(z), -Z_MAX, Z_MAX)
+        z = Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX)
         dt = z.dtype
         it = iter(range(self.size))
         lam_t = self.lam0[0] * jnp.exp(z[next(it)])
@@ -88,7 +98,9 @@ class GainMap:
             for i in self.idx:
                 z.append(math.log(float(getattr(g, k)[i]) / float(getattr(self.g0, k)[i])))
         z.append(math.log(float(g.phi) / float(self.g0.phi)))
-        return np.asarray(z)
+        # inverse of the smooth box; gains outside it map to its edge (1e-9 inside)
+        u = np.clip(np.asarray(z), -Z_MAX * (1 - 1e-9), Z_MAX * (1 - 1e-9))
+        return Z_MAX * np.arctanh(u / Z_MAX)
 
     def gains(self, z) -> tw.Gains:
         """Concrete, validated Gains (python floats) of a concrete z."""

@@ -20,12 +20,13 @@ def _arr(history, key):
     return np.array([np.nan if h.get(key) is None else h[key] for h in history], float)
 
 
-def plot_loss(history, path: Path, title: str = "") -> None:
+def plot_loss(history, path: Path, title: str = "", held_out: bool = True) -> None:
     plt = _plt()
     it = _arr(history, "iteration")
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
     a1.semilogy(it, _arr(history, "loss"), "o-", ms=3, label="training objective")
-    a1.semilogy(it, _arr(history, "val"), "s--", ms=3, label="validation cost (held out)")
+    a1.semilogy(it, _arr(history, "val"), "s--", ms=3,
+                label="validation cost (held-out robots)" if held_out else "validation cost (exact streaming loss)")
     a1.set_xlabel("iteration")
     a1.set_ylabel("cost")
     a1.grid(True, which="both", alpha=0.3)

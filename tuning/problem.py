@@ -175,7 +175,8 @@ class Problem:
         at z0), so the damping of its first step (lambda = 1 against J^T J = O(1)) is neither
         negligible nor dominant."""
         if self._residual_scale is None:
-            v = float(self.loss_value(jnp.zeros(self.gmap.size, self.dtype)))
+            with jax.ensure_compile_time_eval():  # concrete even when first asked inside a trace
+                v = float(self.loss_value(jnp.zeros(self.gmap.size, self.dtype)))
             self._residual_scale = float(1.0 / np.sqrt(max(v, 1e-300))) if np.isfinite(v) else 1.0
         return self._residual_scale
 

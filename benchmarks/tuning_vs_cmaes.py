@@ -1,0 +1,203 @@
+"""Gradients against the derivative-free baseline, and robust against nominal tuning.
+
+    python benchmarks/tuning_vs_cmaes.py [--out benchmarks/results] [--quick]
+
+Two problems, each tuned from the default gains by the default method (Levenberg-Marquardt,
+forward-mode Jacobian) and by CMA-ES (pycma, population 12, simulated at once with vmap), on
+the same loss; the clock counts the optimiser's own steps (validation excluded), after a
+warm-up compile that is timed and reported separately:
+
+1. nominal: the paper figure eight (40 s, 1 ms), one nominal robot.
+2. cvar: CVaR_0.9 over 64 robots with +-20 % parameter uncertainty, validated on 128 held-out
+   robots; one lap of the figure eight (20 s) at dt 2 ms while tuning, to keep the CMA-ES run
+   affordable on a 2-core machine.
+
+For each: the baseline's best validation cost and the time it needed to reach it, the time the
+default method needed to reach the same cost, and the ratio (the issue asks for <= 1/3). One
+PNG shows validation cost against wall time, both methods, both problems.
+
+Robustness: gains tuned with `nominal` and with `cvar` (same horizon, dt and start) are
+evaluated on a fresh held-out batch of 256 robots (+-20 %), full 40 s figure eight at 1 ms:
+p95 of the max position error after 5 s, and the success rate (no fall, finite).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import twsbr_jax as tw  # noqa: F401  (sets XLA flags before jax)
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tuning.optimize import tune
+from tuning.problem import Problem, ProblemSpec
+from tuning.sampling import sample_plants
+
+
+def _curve(res):
+    h = res["history"][1:]
+    return [(r["wall_s"], r["val"]) for r in h]
+
+
+def _time_to(curve, target):
+    for t, v in curve:
+        if v <= target:
+            return t
+    return None
+
+
+def _best_time(curve):
+    best = min(v for _, v in curve)
+    return best, _time_to(curve, best)
+
+
+def compare(name, spec, lm_iters, cma_budget, cma_iters, log):
+    rows = {}
+    pr = Problem(spec)
+    log(f"[{name}] LM ...")
+    lm = tune(pr, "lm", lm_iters, progress=False, warmup=True, patience=15)
+    log(f"[{name}] LM: best val {lm['best_val']:.4g} in {lm['wall_s']:.1f} s ({lm['iterations']} it, {lm['stopped']}), compile {lm['compile_s']:.1f} s")
+    log(f"[{name}] CMA-ES ...")
+    cma = tune(pr, "cmaes", cma_iters, progress=False, warmup=True, patience=10**9, time_budget=cma_budget)
+    log(f"[{name}] CMA-ES: best val {cma['best_val']:.4g} in {cma['wall_s']:.1f} s ({cma['iterations']} gen), compile {cma['compile_s']:.1f} s")
+    c_lm, c_cma = _curve(lm), _curve(cma)
+    cma_best, cma_t = _best_time(c_cma)
+    lm_t = _time_to(c_lm, cma_best)
+    start = lm["history"][0]["val"]
+    rows = dict(
+        problem=name,
+        start_val=start,
+        cmaes_best_val=cma_best,
+        cmaes_time_to_best_s=cma_t,
+        cmaes_wall_s=cma["wall_s"],
+        cmaes_generations=cma["iterations"],
+        cmaes_rollouts=cma["history"][-1]["evals"],
+        cmaes_compile_s=cma["compile_s"],
+        lm_best_val=lm["best_val"],
+        lm_time_to_cmaes_best_s=lm_t,
+        lm_wall_s=lm["wall_s"],
+        lm_iterations=lm["iterations"],
+        lm_compile_s=lm["compile_s"],
+        ratio=(lm_t / cma_t) if (lm_t is not None and cma_t) else None,
+        ratio_with_compile=((lm_t + lm["compile_s"]) / (cma_t + cma["compile_s"])) if (lm_t is not None and cma_t) else None,
+    )
+    log(f"[{name}] ratio {rows['ratio']}")
+    return rows, {"lm": c_lm, "cmaes": c_cma, "start": start}, pr, lm, cma
+
+
+def robustness(spec_nom, spec_cvar, z_nom, z_cvar, g0, n_eval, seed, log):
+    """Both gain sets on a fresh held-out batch, full figure eight at 1 ms."""
+    ev_spec = ProblemSpec(objective="mean", samples=1, val_samples=n_eval, seed=seed, dtype="float32",
+                          switching=spec_cvar.switching)
+    pr = Problem(ev_spec)
+    out = {}
+    for label, (spec, z) in {"nominal": (spec_nom, z_nom), "cvar": (spec_cvar, z_cvar), "default": (spec_nom, None)}.items():
+        if z is None:
+            gains = g0
+        else:
+            gains = Problem(spec).gmap.gains(z)
+        zz = pr.gmap.encode(gains)
+        ev = pr.evaluate(zz)
+        ok = ev.status == 0
+        out[label] = dict(
+            gains=gains.to_dict(),
+            p95_max_error_after_settle_m=float(np.quantile(np.where(ok, ev.max_error_after_settle, np.inf), 0.95)),
+            p50_max_error_after_settle_m=float(np.quantile(np.where(ok, ev.max_error_after_settle, np.inf), 0.50)),
+            success_rate=float(np.mean(ok)),
+            cvar90_loss=float(np.mean(np.sort(ev.losses)[-max(1, int(round(0.1 * len(ev.losses)))):])),
+            nominal_max_error_after_settle_m=float(
+                tw.simulate(tw.Params.paper(), pr.reference, gains=gains, switching=spec_cvar.switching,
+                            duration=40.0, save_every=0).metrics["max_position_error_after_settle_m"]),
+        )
+        log(f"[robustness] {label}: {out[label]['p95_max_error_after_settle_m'] * 1e3:.3f} mm p95, "
+            f"success {out[label]['success_rate']:.1%}")
+    return out
+
+
+def plot(curves, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4.5))
+    for ax, (name, c) in zip(np.atleast_1d(axes), curves.items()):
+        for key, lab, col in (("lm", "Levenberg-Marquardt (default)", "C0"), ("cmaes", "CMA-ES, population 12 (vmap)", "C3")):
+            t = np.array([p[0] for p in c[key]])
+            v = np.minimum.accumulate(np.array([p[1] for p in c[key]]))
+            ax.semilogy(np.r_[0.0, t], np.r_[c["start"], v], "-", drawstyle="steps-post", color=col, lw=1.8, label=lab)
+        best = min(p[1] for p in c["cmaes"])
+        ax.axhline(best, color="C3", ls=":", lw=1, label="CMA-ES best")
+        ax.set_xlabel("optimiser wall time [s] (after compile)")
+        ax.set_ylabel("best validation cost so far")
+        ax.set_title(name)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--quick", action="store_true", help="short horizons and budgets (a smoke test)")
+    ap.add_argument("--cma-budget-nominal", type=float, default=150.0, help="CMA-ES wall budget [s]")
+    ap.add_argument("--cma-budget-cvar", type=float, default=300.0, help="CMA-ES wall budget [s]")
+    ap.add_argument("--only", choices=["nominal", "cvar"], default=None)
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = []
+
+    def log(s):
+        print(s, flush=True)
+        lines.append(s)
+
+    q = args.quick
+    specs = {
+        "nominal figure eight (40 s, 1 ms)": ProblemSpec(objective="nominal", dtype="float32",
+                                                         duration=8.0 if q else None),
+        "cvar 0.9 over 64 robots (+-20 %, 20 s, 2 ms)": ProblemSpec(
+            objective="cvar", samples=8 if q else 64, val_samples=16 if q else 128, uncertainty=0.2,
+            dtype="float32", duration=4.0 if q else 20.0, dt=2e-3, save_every=5),
+    }
+    budgets = [(40, 20.0 if q else args.cma_budget_nominal), (20, 20.0 if q else args.cma_budget_cvar)]
+    table, curves, runs = [], {}, {}
+    for (name, spec), (lm_iters, budget) in zip(specs.items(), budgets):
+        if args.only and not name.startswith(args.only):
+            continue
+        row, c, pr, lm, cma = compare(name, spec, lm_iters, budget, 100000, log)
+        table.append(row)
+        curves[name] = c
+        runs[name] = (spec, lm)
+    plot(curves, out / "tuning_vs_cmaes.png")
+    result = {"device": jax.devices()[0].device_kind, "platform": platform.platform(), "table": table}
+
+    if not args.only or args.only == "cvar":
+        cname = list(specs)[1]
+        spec_cvar = specs[cname]
+        spec_nom = ProblemSpec(objective="nominal", dtype="float32", duration=spec_cvar.duration, dt=spec_cvar.dt,
+                               save_every=spec_cvar.save_every)
+        log("[robustness] nominal tuning on the same horizon/dt as cvar ...")
+        lm_nom = tune(Problem(spec_nom), "lm", 30, progress=False, patience=15)
+        z_cvar = runs[cname][1]["best_z"]
+        result["robustness"] = robustness(spec_nom, spec_cvar, lm_nom["best_z"], z_cvar,
+                                          tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log)
+        result["robustness_setup"] = ("both tuned from the default gains with LM on the cvar problem's horizon and dt; "
+                                      "evaluated on 256 fresh robots (+-20 %, seed 12345, ids 1000000+), "
+                                      "full 40 s figure eight at 1 ms, tanh switching")
+    from twsbr_jax.io import write_json_atomic
+
+    write_json_atomic(out / "tuning_vs_cmaes.json", result)
+    (out / "tuning_vs_cmaes.log").write_text("\n".join(lines) + "\n")
+    print(json.dumps(result["table"], indent=1))
+
+
+if __name__ == "__main__":
+    main()
