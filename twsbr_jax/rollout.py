@@ -43,7 +43,12 @@ class RolloutConfig:
     the trajectory every this many control steps (0: metrics only); fall_angle [rad]: |alpha|
     beyond which the robot has fallen (1.0 rad, about 57 degrees: past it no TWSBR recovers with
     bounded torque, and the frozen state keeps every number finite); settle_time [s]: errors
-    "after settle" start here; sensor_noise: generate measurement noise (skipped when False).
+    "after settle" start here; sensor_noise: generate measurement noise (skipped when False);
+    checkpoint: 0 (default) differentiates the scan as is (reverse mode stores every step's
+    residuals: memory linear in steps); k > 0 runs the scan as segments of k control steps under
+    `jax.checkpoint`, so reverse mode stores one carry per segment and recomputes a segment's
+    steps during the backward pass (memory ~ steps / k + k; k ~ sqrt(steps) is sublinear).
+    Forward results are identical either way. Ignored when save_every > 0.
     """
 
     steps: int
@@ -55,6 +60,7 @@ class RolloutConfig:
     settle_time: float = 5.0
     controller: ctl.ControllerConfig = ctl.ControllerConfig()
     sensor_noise: bool = False
+    checkpoint: int = 0
 
     def __post_init__(self):
         if not (isinstance(self.steps, int) and self.steps > 0):
@@ -63,6 +69,8 @@ class RolloutConfig:
             raise ValueError(f"dt must be finite and > 0, got {self.dt!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        if not (isinstance(self.checkpoint, int) and self.checkpoint >= 0):
+            raise ValueError(f"checkpoint must be an integer >= 0, got {self.checkpoint!r}")
         if self.save_every and self.steps % self.save_every:
             raise ValueError(f"steps ({self.steps}) must be a multiple of save_every ({self.save_every})")
         get_integrator(self.integrator)
@@ -281,6 +289,8 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         metrics=Metrics.zeros(dtype),
     )
     if not cfg.save_every:
+        if cfg.checkpoint and cfg.checkpoint < cfg.steps:
+            return _checkpointed_scan(control_step, carry0, cfg.steps, cfg.checkpoint), None
         final, _ = jax.lax.scan(control_step, carry0, None, length=cfg.steps)
         return final, None
 
@@ -290,6 +300,25 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
 
     final, recs = jax.lax.scan(block, carry0, None, length=cfg.steps // cfg.save_every)
     return final, recs
+
+
+def _checkpointed_scan(step, carry, steps: int, segment: int):
+    """`steps` applications of `step` as a scan over segments of `segment` steps, each under
+    `jax.checkpoint` (the remainder as one more, shorter, segment). Same forward values."""
+
+    def run(n):
+        @jax.checkpoint
+        def seg(c, _):
+            c, _ = jax.lax.scan(step, c, None, length=n)
+            return c, None
+
+        return seg
+
+    n_seg, rest = divmod(steps, segment)
+    carry, _ = jax.lax.scan(run(segment), carry, None, length=n_seg)
+    if rest:
+        carry, _ = run(rest)(carry, None)
+    return carry
 
 
 def summarize(cfg: RolloutConfig, reference, final: Carry) -> dict:

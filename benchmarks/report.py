@@ -1,0 +1,119 @@
+"""Markdown table and plot from bench.json (no measurement here).
+
+    python -m benchmarks.report DIR     # DIR/bench.json -> DIR/bench.md, DIR/bench.png
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _m(v):
+    return f"{v / 1e6:.2f}"
+
+
+def markdown(res: dict) -> str:
+    env = res["environment"]
+    jx, nb, py = res["jax_steps_per_second"], res["numba_steps_per_second"], res["python_steps_per_second"]
+    one = res.get("jax_one_device_steps_per_second")
+    gof, ct = res["grad_over_forward"], res["compile_seconds"]
+    lines = [
+        f"Machine: {env['cpu']['model']}, {env['cpu']['cores']} cores (load average {env['cpu']['load_average_1min']:.1f} "
+        f"at the start); JAX {env['jax_version']}, numba {env['numba_version']}; "
+        f"{'quick' if res.get('quick') else 'full'} suite. Work: figure eight, full simulator (friction, saturation, "
+        "reference with lean feed-forward and disturbance in the loop), RK4, dt = 1 ms.",
+        "",
+        "| figure | value | vs numba | batch | horizon (steps) | dtype | device |",
+        "|---|---|---|---|---|---|---|",
+        f"| JAX forward, M robot-steps/s | {_m(jx['value'])} | {jx['value'] / nb['value']:.2f}x | {jx['batch']} | "
+        f"{jx['horizon_steps']} | {jx['dtype']} | {jx['device']} |",
+    ]
+    if one:
+        lines.append(
+            f"| JAX forward, one device, M robot-steps/s | {_m(one['value'])} | {one['value'] / nb['value']:.2f}x | "
+            f"{one['batch']} | {one['horizon_steps']} | {one['dtype']} | {one['device']} |"
+        )
+    lines += [
+        f"| numba `prange`, M robot-steps/s | {_m(nb['value'])} | 1.00x | {nb['batch']} | {nb['horizon_steps']} | "
+        f"{nb['dtype']} | {nb['device']} |",
+        f"| plain Python, M robot-steps/s | {py['value'] / 1e6:.4f} | {py['value'] / nb['value']:.4f}x | {py['batch']} | "
+        f"{py['horizon_steps']} | {py['dtype']} | {py['device']} |",
+        f"| value_and_grad / forward | {gof['value']:.2f} | | {gof['batch']} | {gof['horizon_steps']} | {gof['dtype']} | "
+        f"checkpoint {gof['checkpoint']} |",
+        f"| slowest compile, s | {ct['value']:.2f} | | | {ct['horizon_steps']} | {ct['dtype']} | {ct['entry_point']} |",
+        "",
+        "| entry point | compile (trace + lower + compile), s |",
+        "|---|---|",
+    ]
+    lines += [f"| {k} | {v:.2f} |" for k, v in ct["details"].items()]
+    g = res["gradient"]
+    lines += ["", "| horizon (steps) | grad memory, plain (MB) | grad memory, checkpointed (MB) | segment | "
+              "vg/forward plain | vg/forward checkpointed |", "|---|---|---|---|---|---|"]
+    for a, b in zip(g["plain"], g["checkpointed"]):
+        ra = f"{a['ratio']:.2f}" if "ratio" in a else ""
+        rb = f"{b['ratio']:.2f}" if "ratio" in b else ""
+        lines.append(f"| {a['horizon_steps']} | {a['grad_memory_bytes'] / 1e6:.1f} | {b['grad_memory_bytes'] / 1e6:.1f} | "
+                     f"{b['checkpoint']} | {ra} | {rb} |")
+    s = res["throughput_vs_batch"]
+    lines += ["", f"| batch | JAX f32 | JAX f64 | numba f64 | (M robot-steps/s, {s['horizon_steps']} steps) |",
+              "|---|---|---|---|---|"]
+    for i, b in enumerate(s["batches"]):
+        lines.append(f"| {b} | {_m(s['jax_float32'][i])} | {_m(s['jax_float64'][i])} | {_m(s['numba_float64'][i])} | |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
+    s = res["throughput_vs_batch"]
+    b = s["batches"]
+    a = ax[0]
+    a.loglog(b, [v / 1e6 for v in s["jax_float32"]], "o-", label="JAX float32")
+    a.loglog(b, [v / 1e6 for v in s["jax_float64"]], "s-", label="JAX float64")
+    a.loglog(b, [v / 1e6 for v in s["numba_float64"]], "^-", label="numba prange float64")
+    a.axhline(s["python_float64"] / 1e6, color="gray", ls=":", label="plain Python (1 robot)")
+    a.set(xlabel="batch (robots)", ylabel="M robot-steps / s", title=f"Forward throughput ({s['horizon_steps']} steps)")
+    a.grid(True, which="both", alpha=0.3)
+    a.legend(fontsize=8)
+    g = res["gradient"]
+    a = ax[1]
+    for key, mk in (("plain", "o-"), ("checkpointed", "s-")):
+        pts = [(x["horizon_steps"], x["ratio"]) for x in g[key] if "ratio" in x]
+        if pts:
+            a.plot(*zip(*pts), mk, label=key)
+    a.axhline(3.0, color="r", ls="--", label="target 3x")
+    a.set(xlabel="horizon (steps)", ylabel="value_and_grad time / forward time", title=f"Gradient cost ({g['batch']} robots)")
+    a.set_ylim(bottom=0)
+    a.grid(True, alpha=0.3)
+    a.legend(fontsize=8)
+    a = ax[2]
+    for key, mk in (("plain", "o-"), ("checkpointed", "s-")):
+        a.loglog([x["horizon_steps"] for x in g[key]], [x["grad_memory_bytes"] / 1e6 for x in g[key]], mk,
+                 label=key + (" (segments of ~sqrt(steps))" if key == "checkpointed" else ""))
+    a.set(xlabel="horizon (steps)", ylabel="memory of the compiled value_and_grad (MB)", title="Gradient memory")
+    a.grid(True, which="both", alpha=0.3)
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out_dir) -> tuple[Path, Path]:
+    out = Path(out_dir)
+    res = json.loads((out / "bench.json").read_text())
+    md = out / "bench.md"
+    png = out / "bench.png"
+    md.write_text(markdown(res))
+    plot(res, png)
+    return md, png
+
+
+if __name__ == "__main__":
+    for p in write_report(sys.argv[1] if len(sys.argv) > 1 else "bench_out"):
+        print(p)

@@ -1,0 +1,284 @@
+"""The benchmark suite: every figure of bench.json, measured in one process, side by side.
+
+    results = run_suite(quick=True)        # or quick=False for the full sizes
+
+Headline figures (ARCHITECTURE.md keys), each {"value", "batch", "horizon_steps", "dtype",
+"device", ...}:
+- jax_steps_per_second: forward robot-steps per second, float32, 4096 robots, figure eight,
+  full simulator, all host devices (one per core), chunks of 512 robots per device.
+- numba_steps_per_second / python_steps_per_second: the same work (benchmarks.numba_sim).
+- grad_over_forward: value_and_grad of a tuning loss over the gains, time over the forward time.
+- compile_seconds: the slowest compile among the public entry points (each one in "details").
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+import twsbr_jax  # noqa: F401  (before jax: one host device per core)
+import jax
+import jax.numpy as jnp
+
+from . import numba_sim as ns
+from . import timing as tm
+from . import workload as wl
+
+HEADLINE_BATCH = 4096
+HEADLINE_STEPS = 2000
+CHUNK = 512
+
+
+def cpu_info() -> dict:
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = math.nan
+    return {"model": model, "cores": os.cpu_count(), "machine": platform.machine(), "load_average_1min": load}
+
+
+def environment() -> dict:
+    import jaxlib
+
+    try:
+        import numba
+
+        nb = numba.__version__
+        threads = numba.get_num_threads()
+    except ImportError:
+        nb, threads = None, None
+    d = jax.devices()
+    return {
+        "jax_version": jax.__version__,
+        "jaxlib_version": jaxlib.__version__,
+        "numba_version": nb,
+        "numba_threads": threads,
+        "numpy_version": np.__version__,
+        "python": sys.version.split()[0],
+        "cpu": cpu_info(),
+        "jax_devices": len(d),
+        "device_kind": f"{d[0].platform}:{d[0].device_kind}",
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+def _device(n_dev: int) -> str:
+    d = jax.devices()[0]
+    return f"{n_dev} x {d.platform} {d.device_kind} ({os.cpu_count()} cores)"
+
+
+def _log(msg):
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+# ----------------------------------------------------------------------------- forward
+def jax_throughput(batch, steps, dtype, repeats, n_dev=None, chunk=CHUNK) -> dict:
+    n_dev = wl.device_count() if n_dev is None else n_dev
+    work = wl.make_work(batch, steps)
+    fn, args = wl.jax_forward(work, dtype, n_dev=n_dev, chunk=chunk)
+    compiled, comp_s = tm.compile_jax(fn, args)
+    r = tm.time_jax(compiled, args, repeats)
+    out = compiled(*args)
+    status = np.asarray(out[1])[:batch]
+    return {
+        "value": batch * steps / r["median_s"],
+        "batch": batch,
+        "horizon_steps": steps,
+        "dtype": jnp.dtype(dtype).name,
+        "device": _device(n_dev),
+        "chunk_per_device": wl.chunk_for(batch, n_dev, chunk)[0],
+        "compile_s": comp_s,
+        "timing": r,
+        "all_ok": bool(np.all(status == 0)),
+    }
+
+
+def numba_args(work: wl.Work):
+    pl, nom, gains, amp, per, dist = ns.pack(work.plants, work.cp, work.reference, work.disturbance)
+    x0 = initial_x0(work)
+    return pl, nom, gains, x0, amp, per, dist, work.cfg.dt, work.cfg.steps
+
+
+def initial_x0(work: wl.Work):
+    from twsbr_jax.rollout import cast_floats, initial_state
+
+    cp, ref = cast_floats((work.cp, work.reference), jnp.float64)
+    return np.array([float(v) for v in initial_state(work.cfg.controller, cp.nominal, ref, 0.0, jnp.float64)])
+
+
+def numba_throughput(batch, steps, repeats) -> dict:
+    work = wl.make_work(batch, steps)
+    args = numba_args(work)
+    t0 = time.perf_counter()
+    ns.simulate(args[0][:2], *args[1:-1], 2)  # compile (or load from cache)
+    comp_s = time.perf_counter() - t0
+    r = tm.time_runs(lambda: ns.simulate(*args), repeats)
+    return {
+        "value": batch * steps / r["median_s"],
+        "batch": batch,
+        "horizon_steps": steps,
+        "dtype": "float64",
+        "device": f"cpu, numba prange, {ns.numba.get_num_threads()} threads" if ns.HAVE_NUMBA else "cpu",
+        "compile_or_cache_load_s": comp_s,
+        "timing": r,
+    }
+
+
+def python_throughput(steps, repeats) -> dict:
+    work = wl.make_work(1, steps)
+    args = numba_args(work)
+    r = tm.time_runs(lambda: ns.simulate_python(*args), repeats)
+    return {
+        "value": steps / r["median_s"],
+        "batch": 1,
+        "horizon_steps": steps,
+        "dtype": "float64",
+        "device": "cpu, CPython interpreter, 1 thread",
+        "timing": r,
+    }
+
+
+# ----------------------------------------------------------------------------- gradients
+def grad_point(batch, steps, checkpoint, repeats, with_time=True) -> dict:
+    work = wl.make_work(batch, steps, checkpoint=checkpoint)
+    loss, gains = wl.tuning_loss(work, jnp.float32)
+    vg, vg_s = tm.compile_jax(jax.jit(jax.value_and_grad(loss)), (gains,))
+    out = {"batch": batch, "horizon_steps": steps, "checkpoint": checkpoint, "dtype": "float32",
+           "grad_compile_s": vg_s, "grad_memory_bytes": wl.memory_bytes(vg)}
+    if with_time:
+        fwd, fwd_s = tm.compile_jax(jax.jit(loss), (gains,))
+        tf = tm.time_jax(fwd, (gains,), repeats)
+        tg = tm.time_jax(vg, (gains,), repeats)
+        out.update(forward_s=tf["median_s"], value_and_grad_s=tg["median_s"], forward_compile_s=fwd_s,
+                   ratio=tg["median_s"] / tf["median_s"], forward_memory_bytes=wl.memory_bytes(fwd))
+    return out
+
+
+def sqrt_segment(steps: int) -> int:
+    return max(1, int(round(math.sqrt(steps))))
+
+
+# ----------------------------------------------------------------------------- compile
+def compile_times(steps, batch=HEADLINE_BATCH) -> dict:
+    """Trace + lower + compile of each public entry point, at `steps` control steps."""
+    from twsbr_jax.rollout import _rollout_jit, cast_floats, initial_state
+
+    work = wl.make_work(1, steps)
+    out = {}
+    cp, ref, dist = cast_floats((work.cp, work.reference, work.disturbance), jnp.float32)
+    plant = jax.tree.map(lambda a: jnp.asarray(a[0], jnp.float32), work.plants)
+    x0 = initial_state(work.cfg.controller, cp.nominal, ref, 0.0, jnp.float32)
+    # rollout / simulate (one robot): the jit boundary of `simulate`
+    t0 = time.perf_counter()
+    _rollout_jit.lower(work.cfg, plant, cp, ref, dist, x0).compile()
+    out["rollout (simulate), 1 robot"] = time.perf_counter() - t0
+    wb = wl.make_work(batch, steps)
+    fn, args = wl.jax_forward(wb, jnp.float32)
+    out[f"batched forward, {batch} robots, {wl.device_count()} devices"] = tm.compile_jax(fn, args)[1]
+    wg = wl.make_work(64, steps)
+    loss, gains = wl.tuning_loss(wg, jnp.float32)
+    out["value_and_grad of a tuning loss, 64 robots"] = tm.compile_jax(jax.jit(jax.value_and_grad(loss)), (gains,))[1]
+    return out
+
+
+# ----------------------------------------------------------------------------- suite
+def sizes(quick: bool, tiny: bool = False) -> dict:
+    """Problem sizes: full, quick (under 3 minutes) or tiny (the tests' smoke run)."""
+    if tiny:
+        return dict(batch=8, steps=40, reps=1, py_steps=20, batches=[1, 4], sweep_steps=20, gbatch=2,
+                    horizons=[20, 40], timed={40})
+    if quick:
+        return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=3, py_steps=100, batches=[1, 64, 1024, 4096],
+                    sweep_steps=500, gbatch=32, horizons=[250, 1000], timed={1000})
+    return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=5, py_steps=400,
+                batches=[1, 16, 256, 1024, 4096, 16384, 65536], sweep_steps=1000, gbatch=64,
+                horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000})
+
+
+def run_suite(quick: bool = True, tiny: bool = False) -> dict:
+    t_start = time.perf_counter()
+    if not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)  # float64 sweep; float32 paths cast explicitly
+    sz = sizes(quick, tiny)
+    reps = sz["reps"]
+    steps = sz["steps"]
+    HEADLINE_BATCH = sz["batch"]
+    env = environment()
+    res = {"environment": env, "quick": quick}
+    n_dev = wl.device_count()
+
+    _log("numba compile / warm-up")
+    ns.simulate(*numba_args(wl.make_work(2, 10)))
+    _log(f"headline: JAX float32, {HEADLINE_BATCH} robots x {steps} steps, {n_dev} devices")
+    jx = jax_throughput(HEADLINE_BATCH, steps, jnp.float32, reps)
+    _log(f"  {jx['value'] / 1e6:.2f} M steps/s")
+    nb = numba_throughput(HEADLINE_BATCH, steps, reps)
+    _log(f"  numba {nb['value'] / 1e6:.2f} M steps/s")
+    py = python_throughput(sz["py_steps"], max(1, reps - 1))
+    _log(f"  python {py['value'] / 1e6:.4f} M steps/s")
+    one_dev = None
+    if n_dev > 1:
+        one_dev = jax_throughput(HEADLINE_BATCH, steps, jnp.float32, reps, n_dev=1)
+        _log(f"  JAX 1 device {one_dev['value'] / 1e6:.2f} M steps/s")
+    jx["ratio_to_numba"] = jx["value"] / nb["value"]
+    res["jax_steps_per_second"] = jx
+    res["numba_steps_per_second"] = nb
+    res["python_steps_per_second"] = py
+    res["jax_one_device_steps_per_second"] = one_dev
+
+    # throughput against batch size
+    batches, sweep_steps = sz["batches"], sz["sweep_steps"]
+    sweep = {"batches": batches, "horizon_steps": sweep_steps, "jax_float32": [], "jax_float64": [], "numba_float64": [],
+             "python_float64": py["value"]}
+    for b in batches:
+        r32 = jax_throughput(b, sweep_steps, jnp.float32, max(1, reps - 1))
+        r64 = jax_throughput(b, sweep_steps, jnp.float64, max(1, reps - 1))
+        rn = numba_throughput(b, sweep_steps, max(1, reps - 1))
+        sweep["jax_float32"].append(r32["value"])
+        sweep["jax_float64"].append(r64["value"])
+        sweep["numba_float64"].append(rn["value"])
+        _log(f"batch {b}: JAX f32 {r32['value'] / 1e6:.2f}, f64 {r64['value'] / 1e6:.2f}, numba {rn['value'] / 1e6:.2f} M steps/s")
+    res["throughput_vs_batch"] = sweep
+
+    # gradients: time ratio and memory against the horizon, with and without checkpointing
+    gbatch, horizons, timed = sz["gbatch"], sz["horizons"], sz["timed"]
+    grad = {"batch": gbatch, "horizons": horizons, "plain": [], "checkpointed": []}
+    for n in horizons:
+        for key, ck in (("plain", 0), ("checkpointed", sqrt_segment(n))):
+            g = grad_point(gbatch, n, ck, reps, with_time=n in timed)
+            grad[key].append(g)
+            _log(f"grad horizon {n} checkpoint {ck}: memory {g['grad_memory_bytes'] / 1e6:.1f} MB"
+                 + (f", ratio {g['ratio']:.2f}" if "ratio" in g else ""))
+    res["gradient"] = grad
+    best = min((g for k in ("plain", "checkpointed") for g in grad[k] if "ratio" in g and g["horizon_steps"] == max(timed)),
+               key=lambda g: g["ratio"])
+    res["grad_over_forward"] = {
+        "value": best["ratio"], "batch": gbatch, "horizon_steps": best["horizon_steps"], "dtype": "float32",
+        "device": _device(1) + ", inside one jit (no sharding)", "checkpoint": best["checkpoint"],
+        "forward_s": best["forward_s"], "value_and_grad_s": best["value_and_grad_s"],
+    }
+
+    # compile time of each public entry point
+    ct = compile_times(steps, HEADLINE_BATCH)
+    for k, v in ct.items():
+        _log(f"compile {k}: {v:.2f} s")
+    worst = max(ct, key=ct.get)
+    res["compile_seconds"] = {"value": ct[worst], "batch": HEADLINE_BATCH, "horizon_steps": steps, "dtype": "float32",
+                              "device": _device(n_dev), "entry_point": worst, "details": ct}
+    res["total_seconds"] = time.perf_counter() - t_start
+    _log(f"done in {res['total_seconds']:.0f} s")
+    return res

@@ -1,0 +1,116 @@
+"""The benchmark's work, built once for every implementation.
+
+The full simulator on the figure-eight scenario: the `paper` preset with motor friction
+(1e-3 N m s/rad) and a torque limit (20 N m per motor, so the saturation is evaluated), a
+sinusoidal generalized disturbance, the underactuated paper controller (sat switching, lean
+feed-forward) on the nominal model, RK4 at dt = 1 ms, streaming metrics. Each robot's plant is
+the preset with every field scaled by an independent factor in [0.9, 1.1] (a Monte Carlo batch).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec as P
+
+import twsbr_jax as tw
+from twsbr_jax.disturbances import NAMED
+from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout
+
+DT = 1e-3
+FRICTION = 1e-3
+TORQUE_LIMIT = 20.0
+
+
+class Work(NamedTuple):
+    cfg: RolloutConfig
+    plants: object  # batched Params (numpy leaves, float64)
+    cp: object  # ControllerParams (python floats)
+    reference: object
+    disturbance: object
+
+
+def make_work(batch: int, steps: int, seed: int = 0, checkpoint: int = 0) -> Work:
+    p = tw.Params.paper(motor_friction=FRICTION, torque_limit=TORQUE_LIMIT)
+    ccfg, cp = tw.make_controller(p)
+    rng = np.random.default_rng(seed)
+    leaves = {n: float(getattr(p, n)) * (1 + 0.1 * rng.uniform(-1, 1, batch)) for n in tw.field_names()}
+    leaves["torque_limit"] = np.full(batch, TORQUE_LIMIT)
+    plants = tw.unchecked(**leaves, body_reaction=True)
+    extra = {"checkpoint": checkpoint} if checkpoint else {}
+    cfg = RolloutConfig(steps=steps, dt=DT, controller=ccfg, **extra)
+    return Work(cfg, plants, cp, tw.Figure8(amplitude=1.0, period=20.0), NAMED["sine"])
+
+
+def device_count() -> int:
+    return len(jax.devices())
+
+
+def chunk_for(batch: int, n_dev: int, chunk: int) -> tuple[int, int]:
+    """(per-device chunk, padded batch): the batch padded to n_dev * chunk multiples."""
+    per_dev = -(-batch // n_dev)
+    c = min(chunk, per_dev)
+    per_dev = -(-per_dev // c) * c
+    return c, per_dev * n_dev
+
+
+def jax_forward(work: Work, dtype, n_dev: int | None = None, chunk: int = 512):
+    """(fn, args): fn(plants) -> (max position error, status) per robot, jitted; the batch
+    split over `n_dev` host devices (shard_map) and, on each, into chunks (lax.map of vmap)."""
+    n_dev = device_count() if n_dev is None else n_dev
+    cfg, cp = work.cfg, work.cp
+    cp_c, ref_c, dist_c = cast_floats((cp, work.reference, work.disturbance), dtype)
+    x0 = initial_state(cfg.controller, cp_c.nominal, ref_c, 0.0, dtype)
+    batch = work.plants.body_mass.shape[0]
+    c, padded = chunk_for(batch, n_dev, chunk)
+
+    def one(pl):
+        final, _ = rollout(cfg, pl, cp_c, ref_c, dist_c, x0)
+        return final.metrics.max_position_error, final.status
+
+    def local(pls):
+        n = pls.body_mass.shape[0]
+        pls = jax.tree.map(lambda a: a.reshape(n // c, c), pls)
+        out = jax.lax.map(jax.vmap(one), pls)
+        return jax.tree.map(lambda a: a.reshape(-1), out)
+
+    if n_dev > 1:
+        mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))
+        fn = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P("d"), out_specs=P("d"), check_vma=False))
+    else:
+        fn = jax.jit(local)
+    pad = padded - batch
+    plants = jax.tree.map(lambda a: jnp.asarray(np.concatenate([a, a[:pad]]) if pad else a, dtype), work.plants)
+    return fn, (plants,)
+
+
+def tuning_loss(work: Work, dtype):
+    """(loss(gains), gains): the mean over robots of the mean squared position error plus a
+    small effort term, a function of the controller gains (what the tuner differentiates)."""
+    cfg, cp = work.cfg, work.cp
+    cp_c, ref_c, dist_c, plants = cast_floats((cp, work.reference, work.disturbance, work.plants), dtype)
+    x0 = initial_state(cfg.controller, cp_c.nominal, ref_c, 0.0, dtype)
+
+    def loss(gains):
+        cpg = cp_c._replace(gains=gains)
+
+        def one(pl):
+            final, _ = rollout(cfg, pl, cpg, ref_c, dist_c, x0)
+            m = final.metrics
+            return m.sum_sq_position_error / cfg.steps + 1e-6 * m.sum_sq_effort / cfg.steps
+
+        return jnp.mean(jax.vmap(one)(plants))
+
+    return loss, cp_c.gains
+
+
+def memory_bytes(compiled) -> float:
+    """Peak temporary memory of a compiled program (XLA's own accounting), in bytes."""
+    ma = compiled.memory_analysis()
+    if ma is None:
+        return math.nan
+    return float(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)

@@ -1,0 +1,123 @@
+"""The benchmark's baselines do the same work as the JAX rollout, and the bench code runs.
+
+No timing assertions: speed is reported as ratios in bench.json, never tested.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+import twsbr_jax as tw
+from twsbr_jax.disturbances import Disturbance
+from twsbr_jax.rollout import Metrics, RolloutConfig, cast_floats, initial_state, rollout
+
+ns = pytest.importorskip("benchmarks.numba_sim")
+numba = pytest.importorskip("numba")
+
+
+def _case(batch=5, steps=400):
+    p = tw.Params.paper(motor_friction=2e-3, torque_limit=20.0)
+    ccfg, cp = tw.make_controller(p)
+    ref = tw.Figure8(amplitude=1.0, period=20.0)
+    # every disturbance part on, the push inside the horizon
+    dist = Disturbance(sine_amplitude=(0.05, 0.5, 0.2), sine_frequency=0.5, sine_phase=0.3,
+                       push_torque=2.0, push_time=0.15, push_duration=0.1)
+    rng = np.random.default_rng(1)
+    leaves = {n: float(getattr(p, n)) * (1 + 0.2 * rng.uniform(-1, 1, batch)) for n in tw.field_names()}
+    leaves["torque_limit"] = np.array([20.0, 0.8, 20.0, 1.5, 20.0][:batch])  # two robots saturate
+    plants = tw.unchecked(**leaves, body_reaction=True)
+    cfg = RolloutConfig(steps=steps, controller=ccfg, settle_time=0.2)
+    return cfg, plants, cp, ref, dist
+
+
+def test_numba_matches_jax_rollout_float64():
+    cfg, plants, cp, ref, dist = _case()
+    cp64, ref64, dist64, pl64 = cast_floats((cp, ref, dist, plants), jnp.float64)
+    x0 = initial_state(cfg.controller, cp64.nominal, ref64, 0.02, jnp.float64)
+    final = jax.jit(jax.vmap(lambda pl: rollout(cfg, pl, cp64, ref64, dist64, x0)[0]))(pl64)
+    pl, nom, gains, amp, per, d = ns.pack(plants, cp, ref, dist)
+    x0n = np.array([float(v) for v in x0])
+    st, status, met = ns.simulate(pl, nom, gains, x0n, amp, per, d, cfg.dt, cfg.steps, cfg.fall_angle, cfg.settle_time)
+    js = np.stack([np.asarray(v) for v in final.x], -1)
+    np.testing.assert_allclose(st, js, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(status, np.asarray(final.status))
+    jm = np.stack([np.asarray(v) for v in final.metrics], -1)
+    np.testing.assert_allclose(met, jm, rtol=1e-9, atol=1e-12)
+    # the torque limit was active for some robots: saturation is part of the compared work
+    assert np.max(jm[:, Metrics._fields.index("sum_sq_torque_excess")]) > 0
+    # the plain-Python baseline is the same source, interpreted
+    sp, statp, mp = ns.simulate_python(pl[:1], nom, gains, x0n, amp, per, d, cfg.dt, 60, cfg.fall_angle, cfg.settle_time)
+    s1, _, m1 = ns.simulate(pl[:1], nom, gains, x0n, amp, per, d, cfg.dt, 60, cfg.fall_angle, cfg.settle_time)
+    np.testing.assert_allclose(sp, s1, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(mp, m1, rtol=1e-12, atol=1e-14)
+
+
+def test_numba_reference_table_matches_jax_reference():
+    from twsbr_jax.references import flat_derivatives, lean_angle, time_derivatives
+    from twsbr_jax.rollout import reference_sample
+
+    cfg, plants, cp, ref, dist = _case()
+    cp64, ref64 = cast_floats((cp, ref), jnp.float64)
+    pl, nom, gains, amp, per, d = ns.pack(plants, cp, ref, dist)
+    tab = ns.reference_table(amp, per, nom, 1e-3, 3000)
+    for k in (0, 777, 2500, 3000):
+        t = jnp.asarray(k * 1e-3, jnp.float64)
+        r = reference_sample(cfg.controller, cp64.nominal, ref64, t, (t * 0, t * 0, t * 0))
+        got = tab[k]
+        want = [r.theta, r.omega, r.omega_dot, None, r.v, r.v_dot, r.alpha, r.alpha_dot, r.alpha_ddot]
+        for i, w in enumerate(want):
+            if w is not None:
+                np.testing.assert_allclose(got[i], float(w), rtol=1e-9, atol=1e-12)
+
+
+def test_checkpointed_rollout_same_forward_and_gradient():
+    from benchmarks import workload as wl
+
+    outs = []
+    for ck in (0, 7):
+        work = wl.make_work(3, 50, checkpoint=ck)
+        loss, gains = wl.tuning_loss(work, jnp.float64)
+        outs.append(jax.jit(jax.value_and_grad(loss))(gains))
+    (v0, g0), (v1, g1) = outs
+    assert float(v0) == pytest.approx(float(v1), rel=1e-12)
+    for a, b in zip(jax.tree.leaves(g0), jax.tree.leaves(g1)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-14)
+    with pytest.raises(ValueError, match="checkpoint"):
+        RolloutConfig(steps=10, checkpoint=-1)
+
+
+def test_bench_pieces_and_report_smoke(tmp_path):
+    from benchmarks import report, suite
+
+    jx = suite.jax_throughput(4, 20, jnp.float32, repeats=1)
+    nb = suite.numba_throughput(4, 20, repeats=1)
+    py = suite.python_throughput(10, repeats=1)
+    for r in (jx, nb, py):
+        assert r["value"] > 0 and {"value", "batch", "horizon_steps", "dtype", "device"} <= set(r)
+    assert jx["all_ok"]
+    g = suite.grad_point(2, 20, 5, repeats=1)
+    assert g["ratio"] > 0 and g["grad_memory_bytes"] > 0
+    grad = {"batch": 2, "horizons": [20], "plain": [g], "checkpointed": [g]}
+    res = {
+        "environment": suite.environment(), "quick": True,
+        "jax_steps_per_second": jx, "numba_steps_per_second": nb, "python_steps_per_second": py,
+        "jax_one_device_steps_per_second": None,
+        "throughput_vs_batch": {"batches": [4], "horizon_steps": 20, "jax_float32": [jx["value"]],
+                                "jax_float64": [jx["value"]], "numba_float64": [nb["value"]],
+                                "python_float64": py["value"]},
+        "gradient": grad,
+        "grad_over_forward": {"value": g["ratio"], "batch": 2, "horizon_steps": 20, "dtype": "float32",
+                              "device": "cpu", "checkpoint": 5},
+        "compile_seconds": {"value": 1.0, "batch": 4, "horizon_steps": 20, "dtype": "float32", "device": "cpu",
+                            "entry_point": "x", "details": {"x": 1.0}},
+    }
+    from twsbr_jax.io import write_json_atomic
+
+    write_json_atomic(tmp_path / "bench.json", res)
+    json.loads((tmp_path / "bench.json").read_text())
+    md, png = report.write_report(tmp_path)
+    assert "numba" in md.read_text() and png.stat().st_size > 1000
