@@ -6,7 +6,6 @@ the programs are cached across tests, so most tests reuse one compiled sweep.
 
 import json
 import math
-import os
 import socket
 import subprocess
 import sys

@@ -80,8 +80,6 @@ MAX_OVERRIDES = 16
 # The id of the undrawn centre robot in `trajectories`.
 NOMINAL = -1
 
-# Metrics that are floats (everything summarize() returns but the status flags).
-FLAG_METRICS = ("fell", "status")
 
 
 def init_distributed(coordinator: str, num_processes: int, process_id: int) -> None:

@@ -225,9 +225,9 @@ def _print_summary(args, exp, res, summary, out, pngs) -> None:
         f"  max position error: p50 {_fmt(q.get('p50'))}, p95 {_fmt(q.get('p95'))}, p99 {_fmt(q.get('p99'))}, "
         f"max {_fmt(q.get('max'))}, CVaR95 {_fmt(summary['cvar95'])}",
     ]
-    rank = summary["sensitivity_ranking"][:3]
+    m = summary["metric"]
+    rank = [f for f in summary["sensitivity_ranking"][:3] if summary["sensitivity"][f].get(f"spearman_{m}") is not None]
     if rank:
-        m = summary["metric"]
 
         def rho(f):
             r = summary["sensitivity"][f]
