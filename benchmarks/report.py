@@ -10,6 +10,9 @@ import sys
 from pathlib import Path
 
 
+MODES = {"plain": "none", "per_step": "every step", "checkpointed": "segments of ~sqrt(steps), steps inside"}
+
+
 def _m(v):
     return f"{v / 1e6:.2f}"
 
@@ -49,13 +52,13 @@ def markdown(res: dict) -> str:
     ]
     lines += [f"| {k} | {v:.2f} |" for k, v in ct["details"].items()]
     g = res["gradient"]
-    lines += ["", "| horizon (steps) | grad memory, plain (MB) | grad memory, checkpointed (MB) | segment | "
-              "vg/forward plain | vg/forward checkpointed |", "|---|---|---|---|---|---|"]
-    for a, b in zip(g["plain"], g["checkpointed"]):
-        ra = f"{a['ratio']:.2f}" if "ratio" in a else ""
-        rb = f"{b['ratio']:.2f}" if "ratio" in b else ""
-        lines.append(f"| {a['horizon_steps']} | {a['grad_memory_bytes'] / 1e6:.1f} | {b['grad_memory_bytes'] / 1e6:.1f} | "
-                     f"{b['checkpoint']} | {ra} | {rb} |")
+    lines += ["", f"Gradients ({g['batch']} robots, float32): value_and_grad of a tuning loss over the gains; memory is "
+              "XLA's accounting of the compiled program (temporaries + arguments + outputs).", "",
+              "| horizon (steps) | checkpoint | grad memory (MB) | value_and_grad / forward |", "|---|---|---|---|"]
+    for key in MODES:
+        for a in g.get(key, []):
+            ra = f"{a['ratio']:.2f}" if "ratio" in a else ""
+            lines.append(f"| {a['horizon_steps']} | {a['checkpoint']} ({MODES[key]}) | {a['grad_memory_bytes'] / 1e6:.1f} | {ra} |")
     s = res["throughput_vs_batch"]
     lines += ["", f"| batch | JAX f32 | JAX f64 | numba f64 | (M robot-steps/s, {s['horizon_steps']} steps) |",
               "|---|---|---|---|---|"]
@@ -83,19 +86,20 @@ def plot(res: dict, path: Path) -> None:
     a.legend(fontsize=8)
     g = res["gradient"]
     a = ax[1]
-    for key, mk in (("plain", "o-"), ("checkpointed", "s-")):
-        pts = [(x["horizon_steps"], x["ratio"]) for x in g[key] if "ratio" in x]
+    for key, mk in (("plain", "o-"), ("per_step", "d-"), ("checkpointed", "s-")):
+        pts = [(x["horizon_steps"], x["ratio"]) for x in g.get(key, []) if "ratio" in x]
         if pts:
-            a.plot(*zip(*pts), mk, label=key)
+            a.plot(*zip(*pts), mk, label=f"checkpoint: {MODES[key]}")
     a.axhline(3.0, color="r", ls="--", label="target 3x")
     a.set(xlabel="horizon (steps)", ylabel="value_and_grad time / forward time", title=f"Gradient cost ({g['batch']} robots)")
     a.set_ylim(bottom=0)
     a.grid(True, alpha=0.3)
     a.legend(fontsize=8)
     a = ax[2]
-    for key, mk in (("plain", "o-"), ("checkpointed", "s-")):
-        a.loglog([x["horizon_steps"] for x in g[key]], [x["grad_memory_bytes"] / 1e6 for x in g[key]], mk,
-                 label=key + (" (segments of ~sqrt(steps))" if key == "checkpointed" else ""))
+    for key, mk in (("plain", "o-"), ("per_step", "d-"), ("checkpointed", "s-")):
+        pts = [(x["horizon_steps"], x["grad_memory_bytes"] / 1e6) for x in g.get(key, [])]
+        if pts:
+            a.loglog(*zip(*pts), mk, label=f"checkpoint: {MODES[key]}")
     a.set(xlabel="horizon (steps)", ylabel="memory of the compiled value_and_grad (MB)", title="Gradient memory")
     a.grid(True, which="both", alpha=0.3)
     a.legend(fontsize=8)

@@ -153,46 +153,48 @@ def python_throughput(steps, repeats) -> dict:
 
 
 # ----------------------------------------------------------------------------- gradients
-def grad_point(batch, steps, checkpoint, repeats, with_time=True) -> dict:
+def grad_point(batch, steps, checkpoint, repeats, forward=None) -> dict:
+    """Compile value_and_grad of the tuning loss with RolloutConfig.checkpoint = `checkpoint`;
+    memory always, time (and its ratio to the plain forward `forward` = (compiled, args)) when
+    `forward` is given."""
     work = wl.make_work(batch, steps, checkpoint=checkpoint)
     loss, gains = wl.tuning_loss(work, jnp.float32)
     vg, vg_s = tm.compile_jax(jax.jit(jax.value_and_grad(loss)), (gains,))
     out = {"batch": batch, "horizon_steps": steps, "checkpoint": checkpoint, "dtype": "float32",
            "grad_compile_s": vg_s, "grad_memory_bytes": wl.memory_bytes(vg)}
-    if with_time:
-        fwd, fwd_s = tm.compile_jax(jax.jit(loss), (gains,))
-        tf = tm.time_jax(fwd, (gains,), repeats)
+    if forward is not None:
+        tf = tm.time_jax(forward[0], (gains,), repeats)
         tg = tm.time_jax(vg, (gains,), repeats)
-        out.update(forward_s=tf["median_s"], value_and_grad_s=tg["median_s"], forward_compile_s=fwd_s,
-                   ratio=tg["median_s"] / tf["median_s"], forward_memory_bytes=wl.memory_bytes(fwd))
+        out.update(forward_s=tf["median_s"], value_and_grad_s=tg["median_s"], forward_compile_s=forward[1],
+                   ratio=tg["median_s"] / tf["median_s"], forward_memory_bytes=wl.memory_bytes(forward[0]))
     return out
+
+
+def forward_loss(batch, steps):
+    """(compiled, compile seconds) of the plain forward of the tuning loss (the denominator)."""
+    loss, gains = wl.tuning_loss(wl.make_work(batch, steps), jnp.float32)
+    return tm.compile_jax(jax.jit(loss), (gains,))
 
 
 def sqrt_segment(steps: int) -> int:
-    return max(1, int(round(math.sqrt(steps))))
+    """The divisor of `steps` closest to sqrt(steps) (a remainder segment would be compiled as
+    one more copy of the step)."""
+    divs = [d for d in range(1, steps + 1) if steps % d == 0]
+    return min(divs, key=lambda d: (abs(math.log(d) - 0.5 * math.log(steps)), d))
 
 
 # ----------------------------------------------------------------------------- compile
-def compile_times(steps, batch=HEADLINE_BATCH) -> dict:
-    """Trace + lower + compile of each public entry point, at `steps` control steps."""
+def compile_rollout(steps) -> float:
+    """Trace + lower + compile of the jit boundary of `simulate` (one robot)."""
     from twsbr_jax.rollout import _rollout_jit, cast_floats, initial_state
 
     work = wl.make_work(1, steps)
-    out = {}
     cp, ref, dist = cast_floats((work.cp, work.reference, work.disturbance), jnp.float32)
     plant = jax.tree.map(lambda a: jnp.asarray(a[0], jnp.float32), work.plants)
     x0 = initial_state(work.cfg.controller, cp.nominal, ref, 0.0, jnp.float32)
-    # rollout / simulate (one robot): the jit boundary of `simulate`
     t0 = time.perf_counter()
     _rollout_jit.lower(work.cfg, plant, cp, ref, dist, x0).compile()
-    out["rollout (simulate), 1 robot"] = time.perf_counter() - t0
-    wb = wl.make_work(batch, steps)
-    fn, args = wl.jax_forward(wb, jnp.float32)
-    out[f"batched forward, {batch} robots, {wl.device_count()} devices"] = tm.compile_jax(fn, args)[1]
-    wg = wl.make_work(64, steps)
-    loss, gains = wl.tuning_loss(wg, jnp.float32)
-    out["value_and_grad of a tuning loss, 64 robots"] = tm.compile_jax(jax.jit(jax.value_and_grad(loss)), (gains,))[1]
-    return out
+    return time.perf_counter() - t0
 
 
 # ----------------------------------------------------------------------------- suite
@@ -202,10 +204,10 @@ def sizes(quick: bool, tiny: bool = False) -> dict:
         return dict(batch=8, steps=40, reps=1, py_steps=20, batches=[1, 4], sweep_steps=20, gbatch=2,
                     horizons=[20, 40], timed={40})
     if quick:
-        return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=3, py_steps=100, batches=[1, 64, 1024, 4096],
-                    sweep_steps=500, gbatch=32, horizons=[250, 1000], timed={1000})
+        return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=3, py_steps=100, batches=[1, 256, 4096],
+                    sweep_steps=HEADLINE_STEPS, gbatch=256, horizons=[250, 1000], timed={1000})
     return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=5, py_steps=400,
-                batches=[1, 16, 256, 1024, 4096, 16384, 65536], sweep_steps=1000, gbatch=64,
+                batches=[1, 16, 256, 1024, 4096, 16384, 65536], sweep_steps=1000, gbatch=256,
                 horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000})
 
 
@@ -245,9 +247,12 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
     sweep = {"batches": batches, "horizon_steps": sweep_steps, "jax_float32": [], "jax_float64": [], "numba_float64": [],
              "python_float64": py["value"]}
     for b in batches:
-        r32 = jax_throughput(b, sweep_steps, jnp.float32, max(1, reps - 1))
+        if (b, sweep_steps) == (HEADLINE_BATCH, steps):
+            r32 = jx  # the headline point itself
+        else:
+            r32 = jax_throughput(b, sweep_steps, jnp.float32, max(1, reps - 1))
         r64 = jax_throughput(b, sweep_steps, jnp.float64, max(1, reps - 1))
-        rn = numba_throughput(b, sweep_steps, max(1, reps - 1))
+        rn = nb if (b, sweep_steps) == (HEADLINE_BATCH, steps) else numba_throughput(b, sweep_steps, max(1, reps - 1))
         sweep["jax_float32"].append(r32["value"])
         sweep["jax_float64"].append(r64["value"])
         sweep["numba_float64"].append(rn["value"])
@@ -256,24 +261,35 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
 
     # gradients: time ratio and memory against the horizon, with and without checkpointing
     gbatch, horizons, timed = sz["gbatch"], sz["horizons"], sz["timed"]
-    grad = {"batch": gbatch, "horizons": horizons, "plain": [], "checkpointed": []}
+    modes = (("plain", lambda n: 0), ("per_step", lambda n: 1), ("checkpointed", sqrt_segment))
+    grad = {"batch": gbatch, "horizons": horizons, "plain": [], "per_step": [], "checkpointed": []}
     for n in horizons:
-        for key, ck in (("plain", 0), ("checkpointed", sqrt_segment(n))):
-            g = grad_point(gbatch, n, ck, reps, with_time=n in timed)
+        fwd = forward_loss(gbatch, n) if n in timed else None
+        for key, seg in modes:
+            if key == "per_step" and quick and n not in timed:
+                continue  # (quick: per-step checkpointing only where it is timed)
+            g = grad_point(gbatch, n, seg(n), reps, forward=fwd)
             grad[key].append(g)
-            _log(f"grad horizon {n} checkpoint {ck}: memory {g['grad_memory_bytes'] / 1e6:.1f} MB"
-                 + (f", ratio {g['ratio']:.2f}" if "ratio" in g else ""))
+            _log(f"grad horizon {n} checkpoint {seg(n)}: memory {g['grad_memory_bytes'] / 1e6:.1f} MB"
+                 + (f", value_and_grad / forward {g['ratio']:.2f}" if "ratio" in g else ""))
     res["gradient"] = grad
-    best = min((g for k in ("plain", "checkpointed") for g in grad[k] if "ratio" in g and g["horizon_steps"] == max(timed)),
-               key=lambda g: g["ratio"])
+    cands = [g for k, _ in modes for g in grad[k] if "ratio" in g and g["horizon_steps"] == max(timed)]
+    best = min(cands, key=lambda g: g["ratio"])
     res["grad_over_forward"] = {
         "value": best["ratio"], "batch": gbatch, "horizon_steps": best["horizon_steps"], "dtype": "float32",
-        "device": _device(1) + ", inside one jit (no sharding)", "checkpoint": best["checkpoint"],
+        "device": _device(1) + ", one jit, no sharding", "checkpoint": best["checkpoint"],
         "forward_s": best["forward_s"], "value_and_grad_s": best["value_and_grad_s"],
+        "all_modes": {g["checkpoint"]: g["ratio"] for g in cands},
     }
 
-    # compile time of each public entry point
-    ct = compile_times(steps, HEADLINE_BATCH)
+    # compile time of each public entry point (the batched forward and the gradient were
+    # compiled above: their measured compile times are reused)
+    ct = {"rollout (simulate), 1 robot": compile_rollout(steps),
+          f"batched forward, {HEADLINE_BATCH} robots, {n_dev} devices": jx["compile_s"]}
+    for key, _ in modes:
+        g = [x for x in grad[key] if x["horizon_steps"] == max(timed)][0]
+        ct[f"value_and_grad of a tuning loss, {gbatch} robots, checkpoint={g['checkpoint']}"] = g["grad_compile_s"]
+    ct[f"tuning loss forward, {gbatch} robots"] = g["forward_compile_s"]
     for k, v in ct.items():
         _log(f"compile {k}: {v:.2f} s")
     worst = max(ct, key=ct.get)

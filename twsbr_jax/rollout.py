@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.ad_checkpoint import checkpoint_name
 
 from . import controller as ctl
 from . import dynamics as dyn
@@ -31,6 +32,7 @@ from .params import Params, validity_mask
 from .references import RefSample, flat_derivatives, lean_angle, time_derivatives
 
 OK, FELL, NONFINITE, INVALID = 0, 1, 2, 3
+_REF_NAME = "twsbr_reference"
 STATUS_NAMES = {OK: "ok", FELL: "fell", NONFINITE: "nonfinite", INVALID: "invalid"}
 
 
@@ -45,9 +47,12 @@ class RolloutConfig:
     bounded torque, and the frozen state keeps every number finite); settle_time [s]: errors
     "after settle" start here; sensor_noise: generate measurement noise (skipped when False);
     checkpoint: 0 (default) differentiates the scan as is (reverse mode stores every step's
-    residuals: memory linear in steps); k > 0 runs the scan as segments of k control steps under
-    `jax.checkpoint`, so reverse mode stores one carry per segment and recomputes a segment's
-    steps during the backward pass (memory ~ steps / k + k; k ~ sqrt(steps) is sublinear).
+    intermediates: fast forward, memory linear in steps and large); 1 rematerializes each step
+    under `jax.checkpoint` (reverse mode keeps one carry per step and recomputes the step: the
+    fastest gradient, memory still linear but small); k > 1 also groups the steps in segments
+    of k under a second `jax.checkpoint`, so only one carry per segment lives across the
+    horizon (memory ~ steps / k + k, sublinear for k ~ sqrt(steps); one more forward pass).
+    Pick k dividing steps (a remainder runs as one more segment, a second compiled copy).
     Forward results are identical either way. Ignored when save_every > 0.
     """
 
@@ -210,6 +215,9 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         x, k = carry.x, carry.k
         t = k.astype(dtype) * tc
         ref = reference_sample(ccfg, cp.nominal, reference, t, carry.ref_int)
+        # Under `checkpoint` the reference (a few numbers per step, usually shared by the whole
+        # batch) is kept rather than recomputed by the backward pass.
+        ref = jax.tree.map(lambda v: checkpoint_name(v, _REF_NAME), ref)
         meas = disturbance.measure(x, k) if cfg.sensor_noise else x
         mat = _materializer(x.X)
         out = ctl.control(ccfg, cp, meas, ref, carry.integral)
@@ -289,7 +297,7 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         metrics=Metrics.zeros(dtype),
     )
     if not cfg.save_every:
-        if cfg.checkpoint and cfg.checkpoint < cfg.steps:
+        if cfg.checkpoint:
             return _checkpointed_scan(control_step, carry0, cfg.steps, cfg.checkpoint), None
         final, _ = jax.lax.scan(control_step, carry0, None, length=cfg.steps)
         return final, None
@@ -303,8 +311,15 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
 
 
 def _checkpointed_scan(step, carry, steps: int, segment: int):
-    """`steps` applications of `step` as a scan over segments of `segment` steps, each under
-    `jax.checkpoint` (the remainder as one more, shorter, segment). Same forward values."""
+    """`steps` applications of `step` under two levels of `jax.checkpoint`: every step is
+    rematerialized (reverse mode keeps a step's carry, not its hundreds of intermediates), and
+    the steps are grouped in segments of `segment` whose boundary carries alone are kept across
+    the whole horizon (the remainder runs as one more, shorter, segment). segment == 1: per-step
+    checkpointing only. Same forward values."""
+    # prevent_cse=False is safe inside a scan (JAX docs) and lets XLA share work across steps.
+    step = jax.checkpoint(step, prevent_cse=False, policy=jax.checkpoint_policies.save_only_these_names(_REF_NAME))
+    if segment == 1:
+        return jax.lax.scan(step, carry, None, length=steps)[0]
 
     def run(n):
         @jax.checkpoint
