@@ -90,13 +90,16 @@ def compare(name, spec, lm_iters, cma_budget, cma_iters, log):
     return rows, {"lm": c_lm, "cmaes": c_cma, "start": start}, pr, lm, cma
 
 
-def robustness(spec_nom, spec_cvar, z_nom, z_cvar, g0, n_eval, seed, log):
+def robustness(spec_nom, spec_cvar, z_nom, z_cvar, g0, n_eval, seed, log, z_cvar_cma=None):
     """Both gain sets on a fresh held-out batch, full figure eight at 1 ms."""
     ev_spec = ProblemSpec(objective="mean", samples=1, val_samples=n_eval, seed=seed, dtype="float32",
                           switching=spec_cvar.switching)
     pr = Problem(ev_spec)
     out = {}
-    for label, (spec, z) in {"nominal": (spec_nom, z_nom), "cvar": (spec_cvar, z_cvar), "default": (spec_nom, None)}.items():
+    sets = {"nominal (LM)": (spec_nom, z_nom), "cvar (LM)": (spec_cvar, z_cvar), "default": (spec_nom, None)}
+    if z_cvar_cma is not None:
+        sets["cvar (CMA-ES)"] = (spec_cvar, z_cvar_cma)
+    for label, (spec, z) in sets.items():
         if z is None:
             gains = g0
         else:
@@ -104,17 +107,18 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar, g0, n_eval, seed, log):
         zz = pr.gmap.encode(gains)
         ev = pr.evaluate(zz)
         ok = ev.status == 0
+        err = np.where(ok, ev.max_error_after_settle, np.inf)  # a fallen robot counts as infinite error
         out[label] = dict(
             gains=gains.to_dict(),
-            p95_max_error_after_settle_m=float(np.quantile(np.where(ok, ev.max_error_after_settle, np.inf), 0.95)),
-            p50_max_error_after_settle_m=float(np.quantile(np.where(ok, ev.max_error_after_settle, np.inf), 0.50)),
+            p95_max_error_after_settle_m=float(np.quantile(err, 0.95, method="higher")),
+            p50_max_error_after_settle_m=float(np.quantile(err, 0.50, method="higher")),
             success_rate=float(np.mean(ok)),
             cvar90_loss=float(np.mean(np.sort(ev.losses)[-max(1, int(round(0.1 * len(ev.losses)))):])),
             nominal_max_error_after_settle_m=float(
                 tw.simulate(tw.Params.paper(), pr.reference, gains=gains, switching=spec_cvar.switching,
                             duration=40.0, save_every=0).metrics["max_position_error_after_settle_m"]),
         )
-        log(f"[robustness] {label}: {out[label]['p95_max_error_after_settle_m'] * 1e3:.3f} mm p95, "
+        log(f"[robustness] {label}: {out[label]['p95_max_error_after_settle_m'] * 1e3:.3f} mm p95 (inf: a fall), "
             f"success {out[label]['success_rate']:.1%}")
     return out
 
@@ -173,11 +177,14 @@ def main(argv=None):
         if args.only and not name.startswith(args.only):
             continue
         row, c, pr, lm, cma = compare(name, spec, lm_iters, budget, 100000, log)
+        row["lm_best_z"] = np.asarray(lm["best_z"]).tolist()
+        row["cmaes_best_z"] = np.asarray(cma["best_z"]).tolist()
         table.append(row)
         curves[name] = c
-        runs[name] = (spec, lm)
+        runs[name] = (spec, lm, cma)
     plot(curves, out / "tuning_vs_cmaes.png")
-    result = {"device": jax.devices()[0].device_kind, "platform": platform.platform(), "table": table}
+    result = {"device": jax.devices()[0].device_kind, "platform": platform.platform(), "table": table,
+              "curves": curves}
 
     if not args.only or args.only == "cvar":
         cname = list(specs)[1]
@@ -188,7 +195,8 @@ def main(argv=None):
         lm_nom = tune(Problem(spec_nom), "lm", 30, progress=False, patience=15)
         z_cvar = runs[cname][1]["best_z"]
         result["robustness"] = robustness(spec_nom, spec_cvar, lm_nom["best_z"], z_cvar,
-                                          tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log)
+                                          tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log,
+                                          z_cvar_cma=runs[cname][2]["best_z"])
         result["robustness_setup"] = ("both tuned from the default gains with LM on the cvar problem's horizon and dt; "
                                       "evaluated on 256 fresh robots (+-20 %, seed 12345, ids 1000000+), "
                                       "full 40 s figure eight at 1 ms, tanh switching")

@@ -71,7 +71,8 @@ class LM:
             grad = 2.0 * state.f_info.jac.transpose().mv(r)
             return y, state, jnp.sum(r**2), jnp.linalg.norm(grad), done
 
-        self._step = problem.cache.setdefault(("lm", rtol, atol, high_cutoff, high_constant), eqx.filter_jit(step))
+        self._key = (rtol, atol, high_cutoff, high_constant)
+        self._step = problem.cache.setdefault(("lm", self._key), eqx.filter_jit(step))
 
     def warmup(self, st):
         """Compile the step (run once on a copy, result discarded)."""
@@ -81,7 +82,12 @@ class LM:
         y = jnp.asarray(z0, self.pr.dtype)
         fs = jax.eval_shape(lambda: self.pr.residuals(y))
         state = self.solver.init(self.fn, y, None, {}, fs, None, frozenset())
-        return {"y": y, "state": state, "k": 0}
+        # The state's static part holds jaxprs compared by identity: reuse the first one made on
+        # this problem so that a second run (resume, benchmark) hits the compiled step.
+        eqx = self._eqx
+        dyn, static = eqx.partition(state, eqx.is_array)
+        static = self.pr.cache.setdefault(("lm-static", self._key), static)
+        return {"y": y, "state": eqx.combine(dyn, static), "k": 0}
 
     def step(self, st):
         y, state, ss, gnorm, done = self._step(st["y"], st["state"])
