@@ -270,3 +270,31 @@ def test_cli_simulate_writes_results(tmp_path):
     assert traj["state"].shape[1] == 8 and np.all(np.isfinite(traj["state"]))
     for png in ["path_xy.png", "states.png", "control.png"]:
         assert (out / png).stat().st_size > 10_000
+
+
+def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
+    # Zero position error used to give sqrt'(0) = inf -> NaN gradients (float32 Monte Carlo
+    # sensitivities). At rest on a set-point the error stays exactly 0 at every step.
+    from twsbr_jax.disturbances import Disturbance
+    from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout, summarize
+
+    p = tw.Params.paper()
+    ccfg, cp = tw.make_controller(p)
+    cfg = RolloutConfig(steps=300, controller=ccfg)
+
+    def grad_of_error(ref):
+        cp32, ref32, d32, p32 = cast_floats((cp, ref, Disturbance(), p), jnp.float32)
+        x0 = initial_state(ccfg, cp32.nominal, ref32, 0.0, jnp.float32)
+
+        def metric(mass):
+            fields = {n: getattr(p32, n) for n in tw.field_names()}
+            plant = tw.unchecked(**{**fields, "body_mass": mass}, body_reaction=p.body_reaction)
+            final, _ = rollout(cfg, plant, cp32, ref32, d32, x0)
+            m = summarize(cfg, ref32, final)
+            return m["rms_position_error_m"] + m["max_position_error_m"]
+
+        return float(jax.jit(jax.grad(metric))(jnp.float32(2.6)))
+
+    assert grad_of_error(tw.SetPoint()) == 0.0  # nothing moves: finite and exactly zero
+    g = grad_of_error(tw.Figure8())
+    assert np.isfinite(g) and g != 0.0

@@ -247,7 +247,8 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         # Metrics at t_{k+1}, against the reference at the same time.
         t1 = t + tc
         th_d, _ = reference.flat(t1)
-        pos_err = jnp.sqrt((x_new.X - ref_int[1]) ** 2 + (x_new.Y - ref_int[2]) ** 2)
+        pos_sq = (x_new.X - ref_int[1]) ** 2 + (x_new.Y - ref_int[2]) ** 2
+        pos_err = safe_sqrt(pos_sq)
         settled = t1 > cfg.settle_time
         m = carry.metrics
         used = 2 if ccfg.mode == "underactuated" else 3
@@ -258,9 +259,9 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
             max_position_error_after_settle=jnp.where(
                 settled, jnp.maximum(m.max_position_error_after_settle, pos_err), m.max_position_error_after_settle
             ),
-            sum_sq_position_error=m.sum_sq_position_error + pos_err**2,
+            sum_sq_position_error=m.sum_sq_position_error + pos_sq,
             sum_sq_position_error_after_settle=m.sum_sq_position_error_after_settle
-            + jnp.where(settled, pos_err**2, 0.0),
+            + jnp.where(settled, pos_sq, 0.0),
             max_abs_tilt=jnp.maximum(m.max_abs_tilt, jnp.abs(x_new.alpha)),
             max_abs_torque=jnp.maximum(m.max_abs_torque, abs_u),
             sum_sq_heading_error=m.sum_sq_heading_error + (th_d - x_new.theta) ** 2,
@@ -336,6 +337,17 @@ def _checkpointed_scan(step, carry, steps: int, segment: int):
     return carry
 
 
+def safe_sqrt(x):
+    """sqrt whose gradient at 0 is 0 instead of inf.
+
+    A robot that starts on its reference has exactly zero position error, where sqrt's derivative
+    is infinite: times a zero cotangent that gives NaN gradients (seen on float32 figure-eight
+    sensitivities). The double `where` keeps both the value and the gradient finite.
+    """
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
 def summarize(cfg: RolloutConfig, reference, final: Carry) -> dict:
     """Per-robot scalar metrics (the metrics.json keys) from the final carry. Works batched."""
     m = final.metrics
@@ -346,8 +358,8 @@ def summarize(cfg: RolloutConfig, reference, final: Carry) -> dict:
     return {
         "max_position_error_m": m.max_position_error,
         "max_position_error_after_settle_m": m.max_position_error_after_settle,
-        "rms_position_error_m": jnp.sqrt(m.sum_sq_position_error / steps),
-        "rms_position_error_after_settle_m": jnp.sqrt(m.sum_sq_position_error_after_settle / n_settled),
+        "rms_position_error_m": safe_sqrt(m.sum_sq_position_error / steps),
+        "rms_position_error_after_settle_m": safe_sqrt(m.sum_sq_position_error_after_settle / n_settled),
         "max_abs_tilt_rad": m.max_abs_tilt,
         "final_heading_error_rad": th_d - final.x.theta,
         "final_distance_error_m": final.ref_int[0] - final.x.s,
