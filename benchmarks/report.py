@@ -30,7 +30,7 @@ def markdown(res: dict) -> str:
         "",
         "| figure | value | vs numba | batch | horizon (steps) | dtype | device |",
         "|---|---|---|---|---|---|---|",
-        f"| JAX forward, M robot-steps/s | {_m(jx['value'])} | {jx['value'] / nb['value']:.2f}x | {jx['batch']} | "
+        f"| JAX forward, M robot-steps/s | {_m(jx['value'])} | {jx.get('ratio_to_numba', jx['value'] / nb['value']):.2f}x | {jx['batch']} | "
         f"{jx['horizon_steps']} | {jx['dtype']} | {jx['device']} |",
     ]
     if one:

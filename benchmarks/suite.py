@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import statistics
 import sys
 import time
 
@@ -104,6 +105,7 @@ def jax_throughput(batch, steps, dtype, repeats, n_dev=None, chunk=CHUNK) -> dic
         "compile_s": comp_s,
         "timing": r,
         "all_ok": bool(np.all(status == 0)),
+        "_call": lambda: jax.block_until_ready(compiled(*args)),
     }
 
 
@@ -135,6 +137,7 @@ def numba_throughput(batch, steps, repeats) -> dict:
         "device": f"cpu, numba prange, {ns.numba.get_num_threads()} threads" if ns.HAVE_NUMBA else "cpu",
         "compile_or_cache_load_s": comp_s,
         "timing": r,
+        "_call": lambda: ns.simulate(*args),
     }
 
 
@@ -198,6 +201,18 @@ def compile_rollout(steps) -> float:
 
 
 # ----------------------------------------------------------------------------- suite
+def _strip(d):
+    """Drop the private callables (not JSON)."""
+    if isinstance(d, dict):
+        for k in [k for k in d if k.startswith("_")]:
+            del d[k]
+        for v in d.values():
+            _strip(v)
+    elif isinstance(d, list):
+        for v in d:
+            _strip(v)
+
+
 def sizes(quick: bool, tiny: bool = False) -> dict:
     """Problem sizes: full, quick (under 3 minutes) or tiny (the tests' smoke run)."""
     if tiny:
@@ -205,7 +220,7 @@ def sizes(quick: bool, tiny: bool = False) -> dict:
                     horizons=[20, 40], timed={40})
     if quick:
         return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=3, py_steps=100, batches=[1, 256, 4096],
-                    sweep_steps=HEADLINE_STEPS, gbatch=256, horizons=[250, 1000], timed={1000})
+                    sweep_steps=HEADLINE_STEPS, gbatch=256, horizons=[250, 1000], timed={250, 1000})
     return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=5, py_steps=400,
                 batches=[1, 16, 256, 1024, 4096, 16384, 65536], sweep_steps=1000, gbatch=256,
                 horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000})
@@ -236,7 +251,22 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
     if n_dev > 1:
         one_dev = jax_throughput(HEADLINE_BATCH, steps, jnp.float32, reps, n_dev=1)
         _log(f"  JAX 1 device {one_dev['value'] / 1e6:.2f} M steps/s")
-    jx["ratio_to_numba"] = jx["value"] / nb["value"]
+    # The machine may be shared: time JAX and numba alternately and take the median of the
+    # per-round ratios (each figure is also the median of its own rounds).
+    rounds = []
+    for _ in range(reps + 2):
+        t0 = time.perf_counter()
+        jx["_call"]()
+        t1 = time.perf_counter()
+        nb["_call"]()
+        rounds.append((t1 - t0, time.perf_counter() - t1))
+    tj = statistics.median(r[0] for r in rounds)
+    tn = statistics.median(r[1] for r in rounds)
+    jx["value"], nb["value"] = HEADLINE_BATCH * steps / tj, HEADLINE_BATCH * steps / tn
+    jx["paired_rounds_s"] = nb["paired_rounds_s"] = rounds
+    jx["ratio_to_numba"] = statistics.median(r[1] / r[0] for r in rounds)
+    _log(f"  paired: JAX {jx['value'] / 1e6:.2f}, numba {nb['value'] / 1e6:.2f} M steps/s, "
+         f"median ratio {jx['ratio_to_numba']:.2f}")
     res["jax_steps_per_second"] = jx
     res["numba_steps_per_second"] = nb
     res["python_steps_per_second"] = py
@@ -296,5 +326,6 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
     res["compile_seconds"] = {"value": ct[worst], "batch": HEADLINE_BATCH, "horizon_steps": steps, "dtype": "float32",
                               "device": _device(n_dev), "entry_point": worst, "details": ct}
     res["total_seconds"] = time.perf_counter() - t_start
+    _strip(res)
     _log(f"done in {res['total_seconds']:.0f} s")
     return res

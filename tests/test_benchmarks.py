@@ -119,6 +119,7 @@ def test_bench_pieces_and_report_smoke(tmp_path):
     }
     from twsbr_jax.io import write_json_atomic
 
+    suite._strip(res)
     write_json_atomic(tmp_path / "bench.json", res)
     json.loads((tmp_path / "bench.json").read_text())
     md, png = report.write_report(tmp_path)
