@@ -54,7 +54,8 @@ def add_arguments(p) -> None:
     p.add_argument("--iterations", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
-                   help=f"lm: Levenberg-Marquardt (default), adam, cmaes (baseline); default {DEFAULT_METHOD}")
+                   help=f"lm: Levenberg-Marquardt (forward-mode Jacobian), adam, cmaes (CMA-ES, population "
+                        f"by vmap); default {DEFAULT_METHOD} (the fastest to a good validation cost, measured)")
     p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (log-gain units)")
     p.add_argument("--popsize", type=positive_int, default=12, help="CMA-ES population")
     p.add_argument("--patience", type=positive_int, default=15, help="early stop after this many iterations without a better validation cost")

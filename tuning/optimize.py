@@ -32,7 +32,12 @@ import numpy as np
 from .problem import Problem
 
 METHODS = ("lm", "adam", "cmaes")
-DEFAULT_METHOD = "lm"  # measured faster to a good validation cost (benchmarks/tuning_vs_cmaes.py)
+# The default is the method measured faster to a good validation cost
+# (benchmarks/tuning_vs_cmaes.py, 2-core CPU): CMA-ES reached within 2 % of the best cost in
+# 4.5 s against LM's 17 s on the nominal figure eight, and was the only method to lower the
+# held-out CVaR over 64 robots. LM reaches the lowest nominal cost (and CMA-ES's best in 0.21 of
+# its time) and stays available as --method lm.
+DEFAULT_METHOD = "cmaes"
 CHECKPOINT = "checkpoint.pkl"
 _BAD = 1e10  # loss given to a non-finite candidate / point
 
