@@ -25,6 +25,8 @@ CASES = [
      {"mode": "fully-actuated", "ref": {"tilt": 1.57}, "fall_angle": 2.0}, {}, "none"),
     ("figure8", "Figure eight, nominal plant",
      "position error within +-2 mm", "figure8", {}, {}, "none"),
+    ("figure8_tuned", "Figure eight, nominal plant, shipped tuned gains (`--gains tuned`)",
+     "position error within +-2 mm", "figure8", {"gains": "tuned"}, {}, "none"),
     ("figure8_fa", "Figure eight, fully-actuated idealization",
      "position error within +-2 mm", "figure8", {"mode": "fully-actuated"}, {}, "none"),
     ("figure8_sine", "Figure eight with a sinusoidal disturbance",
@@ -57,7 +59,7 @@ def run_cases(gains_spec: str = "default", out: Path | None = None, cases=CASES)
         fall_angle = kw.pop("fall_angle", 1.0)  # lying flat is the goal of the 1.57 rad case
         scen = scenario(scen_name, kw.pop("ref", None))
         plant = nominal.replace(**{k: getattr(nominal, k) * f for k, f in factors.items()}) if factors else nominal
-        gains = cli.resolve_gains(gains_spec, nominal, mode)
+        gains = cli.resolve_gains(kw.pop("gains", gains_spec), nominal, mode)
         res = simulate(plant, scen.reference, nominal=nominal, gains=gains, mode=mode,
                        disturbance=named(dist), duration=scen.duration, alpha0=scen.alpha0,
                        save_every=10, fall_angle=fall_angle, dtype=jnp.float32)
