@@ -25,7 +25,7 @@ def run(args) -> int:
     jx, nb = res["jax_steps_per_second"], res["numba_steps_per_second"]
     print(
         f"JAX {jx['value'] / 1e6:.2f} M robot-steps/s ({jx['dtype']}, {jx['batch']} robots) = "
-        f"{jx['value'] / nb['value']:.2f}x numba ({nb['value'] / 1e6:.2f}); "
+        f"{jx.get('ratio_to_numba', jx['value'] / nb['value']):.2f}x numba ({nb['value'] / 1e6:.2f}, median of paired rounds); "
         f"value_and_grad/forward {res['grad_over_forward']['value']:.2f}; "
         f"slowest compile {res['compile_seconds']['value']:.2f} s"
     )

@@ -101,6 +101,9 @@ def plot(res: dict, path: Path) -> None:
         if pts:
             a.loglog(*zip(*pts), mk, label=f"checkpoint: {MODES[key]}")
     a.set(xlabel="horizon (steps)", ylabel="memory of the compiled value_and_grad (MB)", title="Gradient memory")
+    from matplotlib.ticker import NullFormatter
+
+    a.xaxis.set_minor_formatter(NullFormatter())
     a.grid(True, which="both", alpha=0.3)
     a.legend(fontsize=8)
     fig.tight_layout()

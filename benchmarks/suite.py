@@ -79,7 +79,7 @@ def environment() -> dict:
 
 def _device(n_dev: int) -> str:
     d = jax.devices()[0]
-    return f"{n_dev} x {d.platform} {d.device_kind} ({os.cpu_count()} cores)"
+    return f"{n_dev} XLA {d.platform} device{'s' if n_dev > 1 else ''} ({os.cpu_count()} cores)"
 
 
 def _log(msg):
@@ -204,7 +204,7 @@ def compile_rollout(steps) -> float:
 def _strip(d):
     """Drop the private callables (not JSON)."""
     if isinstance(d, dict):
-        for k in [k for k in d if k.startswith("_")]:
+        for k in [k for k in d if isinstance(k, str) and k.startswith("_")]:
             del d[k]
         for v in d.values():
             _strip(v)
@@ -309,7 +309,7 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
         "value": best["ratio"], "batch": gbatch, "horizon_steps": best["horizon_steps"], "dtype": "float32",
         "device": _device(1) + ", one jit, no sharding", "checkpoint": best["checkpoint"],
         "forward_s": best["forward_s"], "value_and_grad_s": best["value_and_grad_s"],
-        "all_modes": {g["checkpoint"]: g["ratio"] for g in cands},
+        "all_modes": {str(g["checkpoint"]): g["ratio"] for g in cands},
     }
 
     # compile time of each public entry point (the batched forward and the gradient were
