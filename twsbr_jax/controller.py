@@ -249,8 +249,16 @@ def _nominal_terms(p0: Params, x, zr_d):
     return (m11, m22, m23, m33), (c1, c2, c3 + g3), (-f1, -f2, -f3)
 
 
-def paper_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral) -> ControlOut:
-    """The paper's law at measured state x (a State), reference sample ref (RefSample)."""
+def _identity(v):
+    return v
+
+
+def paper_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral, mat=_identity) -> ControlOut:
+    """The paper's law at measured state x (a State), reference sample ref (RefSample).
+
+    `mat` marks values read by several outputs so that the rollout can have XLA compute them
+    once (see `rollout._materializer`); it is the identity for any other caller.
+    """
     g, p0 = cp.gains, cp.nominal
     lam = g.lam
     e = (ref.theta - x.theta, ref.s - x.s, ref.alpha - x.alpha)
@@ -289,7 +297,8 @@ def paper_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral)
     beta = b_a + g.c * b_s
     sigma = r[2] + g.c * r[1]
     f_m = (zr_dd[2] + g.c * zr_dd[1] - f_a - g.c * f_s) / beta
-    force = f_m + jnp.sign(beta) * pi_robust(1, sigma)
+    force = mat(f_m + jnp.sign(beta) * pi_robust(1, sigma))
+    tau_yaw = mat(tau_yaw)
     b = p0.track / 2
     tau_r = dyn.saturate(p0, rad * force / 2 + rad * tau_yaw / (2 * b))
     tau_l = dyn.saturate(p0, rad * force / 2 - rad * tau_yaw / (2 * b))
@@ -297,7 +306,7 @@ def paper_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral)
     return ControlOut((tau_r, tau_l, zero), (r[0], sigma, zero), (r[0], r[1], r[2], sigma))
 
 
-def lqr_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral) -> ControlOut:
+def lqr_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral, mat=_identity) -> ControlOut:
     """LQR on the upright linearization plus nominal inverse-dynamics feed-forward."""
     p0 = cp.nominal
     err = (
@@ -322,9 +331,9 @@ def lqr_control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral) -
     return ControlOut((tau_r, tau_l, zero), (zero, zero, zero), (zero, zero, zero, zero))
 
 
-def control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral) -> ControlOut:
+def control(cfg: ControllerConfig, cp: ControllerParams, x, ref, integral, mat=_identity) -> ControlOut:
     law = lqr_control if cfg.kind == "lqr" else paper_control
-    return law(cfg, cp, x, ref, integral)
+    return law(cfg, cp, x, ref, integral, mat)
 
 
 def upright_linearization(p: Params):

@@ -220,7 +220,7 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         ref = jax.tree.map(lambda v: checkpoint_name(v, _REF_NAME), ref)
         meas = disturbance.measure(x, k) if cfg.sensor_noise else x
         mat = _materializer(x.X)
-        out = ctl.control(ccfg, cp, meas, ref, carry.integral)
+        out = ctl.control(ccfg, cp, meas, ref, carry.integral, mat)
         out = out._replace(u=tuple(mat(ui) for ui in out.u))
         accel = _plant_accel(cfg, plant, disturbance, out.u, consts, mat)
         xn, ref_int = x, carry.ref_int
