@@ -1,6 +1,10 @@
 """Gradients against the derivative-free baseline, and robust against nominal tuning.
 
-    python benchmarks/tuning_vs_cmaes.py [--out benchmarks/results] [--quick]
+    python benchmarks/tuning_vs_cmaes.py [--out benchmarks/results] [--quick] [--corners K] [--only cvar]
+
+`--corners K`: K of the 64 cvar training robots are corners of the +-20 % box (Plackett-Burman,
+tuning/sampling.py) instead of random draws; the held-out robots stay random. Measured with
+K = 12 in benchmarks/results/tuning_vs_cmaes_corners12/ (the shipped top-level results use K = 0).
 
 Two problems, each tuned from the default gains by the default method (Levenberg-Marquardt,
 forward-mode Jacobian) and by CMA-ES (pycma, population 12, simulated at once with vmap), on
@@ -153,6 +157,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="short horizons and budgets (a smoke test)")
     ap.add_argument("--cma-budget-nominal", type=float, default=150.0, help="CMA-ES wall budget [s]")
     ap.add_argument("--cma-budget-cvar", type=float, default=300.0, help="CMA-ES wall budget [s]")
+    ap.add_argument("--corners", type=int, default=0,
+                    help="cvar problem: this many of the 64 training robots are corners of the box (default 0)")
     ap.add_argument("--only", choices=["nominal", "cvar"], default=None)
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -169,6 +175,7 @@ def main(argv=None):
                                                          duration=8.0 if q else None),
         "cvar 0.9 over 64 robots (+-20 %, 20 s, 2 ms)": ProblemSpec(
             objective="cvar", samples=8 if q else 64, val_samples=16 if q else 128, uncertainty=0.2,
+            corners=min(args.corners, 8 if q else 64),
             dtype="float32", duration=4.0 if q else 20.0, dt=2e-3, save_every=5),
     }
     budgets = [(40, 20.0 if q else args.cma_budget_nominal), (20, 20.0 if q else args.cma_budget_cvar)]

@@ -194,6 +194,28 @@ def test_cvar_objective_and_heldout_batch_are_disjoint():
     np.testing.assert_allclose(float(jnp.sum(r**2)), float(pr.loss_value(z)), rtol=0.05)
 
 
+def test_corner_robots_in_the_training_batch():
+    from tuning.sampling import plackett_burman_12
+
+    pb = plackett_burman_12()
+    np.testing.assert_array_equal(pb.T @ pb, 12 * np.eye(11))  # balanced, orthogonal columns
+    spec = ProblemSpec(objective="cvar", samples=14, corners=12, val_samples=3, dtype="float64", duration=0.5,
+                       save_every=5)
+    pr = Problem(spec)
+    rel = np.asarray(pr.train_plants.body_mass) / PAPER.body_mass - 1
+    assert rel.shape == (14,)
+    np.testing.assert_allclose(np.abs(rel[:12]), 0.2, rtol=1e-12)  # the corners
+    assert np.all(np.abs(rel[12:]) < 0.2)  # then random robots 0, 1
+    plain = Problem(ProblemSpec(objective="cvar", samples=2, val_samples=3, dtype="float64", duration=0.5,
+                                save_every=5))
+    np.testing.assert_array_equal(np.asarray(pr.train_plants.body_mass)[12:], np.asarray(plain.train_plants.body_mass))
+    np.testing.assert_array_equal(np.asarray(pr.val_plants.body_mass), np.asarray(plain.val_plants.body_mass))
+    assert "corners" not in plain.spec.to_dict() and spec.to_dict()["corners"] == 12
+    assert np.isfinite(float(pr.loss_value(jnp.zeros(pr.gmap.size))))
+    with pytest.raises(ValueError):
+        ProblemSpec(objective="cvar", samples=8, corners=9)
+
+
 @pytest.mark.slow
 def test_cli_tune_writes_outputs(tmp_path):
     from twsbr_jax.cli import main

@@ -48,6 +48,9 @@ def add_arguments(p) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default="nominal",
                    help="nominal: one robot; mean / cvar: over --samples sampled robots")
     p.add_argument("--samples", type=positive_int, default=64, help="training robots (mean, cvar)")
+    p.add_argument("--corners", type=int, default=0,
+                   help="of the --samples training robots, this many (<= 24) are corners of the +-FRAC box "
+                        "(Plackett-Burman design and mirror); the held-out robots stay random")
     p.add_argument("--val-samples", type=positive_int, default=128, help="held-out validation robots (mean, cvar)")
     p.add_argument("--uncertainty", type=_fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
     p.add_argument("--cvar-level", type=_level, default=0.9, help="CVaR level: mean of the worst (1 - level) fraction")
@@ -104,7 +107,7 @@ def run(args) -> int:
     try:
         spec = ProblemSpec(
             scenario=args.scenario, preset=args.preset, objective=args.objective, samples=args.samples,
-            val_samples=args.val_samples, uncertainty=args.uncertainty, seed=args.seed,
+            val_samples=args.val_samples, corners=args.corners, uncertainty=args.uncertainty, seed=args.seed,
             cvar_level=args.cvar_level, duration=setup.scenario.duration, dt=args.dt,
             save_every=args.save_every, mode=args.mode, switching=args.switching,
             lean_feedforward=setup.lean_feedforward, dtype=args.dtype,
@@ -176,6 +179,7 @@ def run(args) -> int:
         "dtype": args.dtype,
         "samples": args.samples if args.objective != "nominal" else 1,
         "uncertainty": args.uncertainty,
+        "corners": args.corners if args.objective != "nominal" else 0,
         "seed": args.seed,
         "cvar_level": args.cvar_level,
         "sampler": sampler_name(),

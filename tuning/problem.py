@@ -23,7 +23,7 @@ from twsbr_jax.rollout import cast_floats, initial_state
 
 from .loss import LossWeights, cvar_exact, cvar_smooth, cvar_terms, robot_loss, robot_residuals
 from .params import GainMap
-from .sampling import VALIDATION_OFFSET, sample_plants
+from .sampling import VALIDATION_OFFSET, corner_plants, sample_plants
 
 OBJECTIVES = ("nominal", "mean", "cvar")
 
@@ -73,6 +73,7 @@ class ProblemSpec:
     objective: str = "nominal"
     samples: int = 64
     val_samples: int = 128
+    corners: int = 0  # of the `samples` training robots, this many are corners of the box (sampling.corner_plants)
     uncertainty: float = 0.2
     seed: int = 0
     cvar_level: float = 0.9
@@ -93,10 +94,14 @@ class ProblemSpec:
             raise ValueError(f"cvar level {self.cvar_level} must lie in (0, 1)")
         if not (0.0 <= self.uncertainty < 1.0):
             raise ValueError(f"uncertainty {self.uncertainty} must lie in [0, 1)")
+        if not (0 <= self.corners <= min(self.samples, 24)):
+            raise ValueError(f"corners {self.corners} must lie in [0, min(samples, 24)]")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["weights"] = self.weights.to_dict()
+        if not d["corners"]:
+            del d["corners"]  # specs without corners keep the keys of earlier checkpoints
         return d
 
 
@@ -155,7 +160,11 @@ class Problem:
             self.train_plants = jax.tree.map(lambda v: jnp.asarray(v)[None], plant_c)
             self.val_plants = self.train_plants
         else:
-            self.train_plants = sample_plants(self.plant, spec.uncertainty, spec.seed, np.arange(spec.samples), self.dtype)
+            self.train_plants = sample_plants(self.plant, spec.uncertainty, spec.seed,
+                                              np.arange(spec.samples - spec.corners), self.dtype)
+            if spec.corners:
+                cor = corner_plants(self.plant, spec.uncertainty, spec.corners, self.dtype)
+                self.train_plants = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), cor, self.train_plants)
             self.val_plants = sample_plants(self.plant, spec.uncertainty, spec.seed,
                                             VALIDATION_OFFSET + np.arange(spec.val_samples), self.dtype)
         self.n_train = int(jax.tree.leaves(self.train_plants)[0].shape[0])

@@ -83,3 +83,34 @@ def sampler_name() -> str:
         return "twsbr_jax.uncertainty.sample_one(UncertaintySpec.default(frac))"
     except ImportError:
         return "tuning.sampling._fallback_sample"
+
+
+def plackett_burman_12() -> "np.ndarray":
+    """The 12-run Plackett-Burman design for 11 two-level factors, entries +-1 (rows: runs).
+    Every field sits at each end of its range in 6 runs and every pair of fields is balanced."""
+    import numpy as np
+
+    gen = np.array([1, 1, -1, 1, 1, 1, -1, -1, -1, 1, -1])
+    rows = [np.roll(gen, k) for k in range(11)] + [-np.ones(11, int)]
+    return np.array(rows)
+
+
+def corner_plants(plant: tw.Params, frac: float, n: int, dtype=jnp.float32) -> tw.Params:
+    """n corners of the +-frac box (on the same fields as the sampler): the 12 runs of a
+    Plackett-Burman design, then their mirror images (24 at most), with a leading batch axis."""
+    import numpy as np
+
+    pb = plackett_burman_12()
+    design = np.concatenate([pb, -pb])[:n]
+    if n > len(design):
+        raise ValueError(f"at most {len(design)} corners")
+    names = tw.field_names()
+    fields = {}
+    for name in names:
+        base = jnp.asarray(getattr(plant, name), dtype)
+        if name in _FIELDS:
+            col = jnp.asarray(design[:, _FIELDS.index(name)], dtype)
+            fields[name] = base * (1 + frac * col)
+        else:
+            fields[name] = jnp.broadcast_to(base, (n,) + base.shape)
+    return tw.unchecked(**fields, body_reaction=plant.body_reaction)
