@@ -38,7 +38,7 @@ METHODS = ("lm", "adam", "cmaes")
 # held-out CVaR over 64 robots. LM reaches the lowest nominal cost (and CMA-ES's best in 0.21 of
 # its time) and stays available as --method lm. With 12 box corners among the 64 cvar training
 # robots (--corners 12, benchmarks/results/tuning_vs_cmaes_corners12/) neither method overfits any
-# more, but CMA-ES still leads: held-out CVaR 1.9e-4 after ~7 s against LM's 1.3e-4 after 62 s,
+# more, but CMA-ES still leads: held-out CVaR 1.3e-4 after 9.8 s against LM's after 57 s,
 # and 3.0e-5 after 255 s, which LM (20 iterations) does not reach.
 DEFAULT_METHOD = "cmaes"
 CHECKPOINT = "checkpoint.pkl"
