@@ -18,9 +18,7 @@ point when the new one is non-finite, CMA-ES ranks non-finite candidates last.
 from __future__ import annotations
 
 import math
-import os
 import pickle
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -28,6 +26,8 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from twsbr_jax.io import write_atomic
 
 from .problem import Problem
 
@@ -218,16 +218,7 @@ def make_method(name: str, problem: Problem, iterations: int, seed: int = 0, **k
 
 # ------------------------------------------------------------------ driver
 def _atomic_pickle(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(obj, f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda f: pickle.dump(obj, f))
 
 
 class Result(dict):

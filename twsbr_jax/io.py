@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 
-def _atomic(path, write) -> None:
+def write_atomic(path, write) -> None:
+    """Write a file through `write(binary_file)` so that it appears complete or not at all."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -44,8 +45,8 @@ def _jsonable(x):
 
 def write_json_atomic(path, obj) -> None:
     data = json.dumps(_jsonable(obj), indent=2, allow_nan=False).encode()
-    _atomic(path, lambda f: f.write(data))
+    write_atomic(path, lambda f: f.write(data))
 
 
 def write_npz_atomic(path, **arrays) -> None:
-    _atomic(path, lambda f: np.savez(f, **arrays))
+    write_atomic(path, lambda f: np.savez(f, **arrays))

@@ -10,12 +10,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .io import _atomic  # noqa: E402
+from .io import write_atomic  # noqa: E402
 
 
 def save_figure(fig, path) -> None:
     """Write a figure atomically (never a half-written PNG) and close it."""
-    _atomic(path, lambda f: fig.savefig(f, format="png", dpi=110, bbox_inches="tight"))
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110, bbox_inches="tight"))
     plt.close(fig)
 
 

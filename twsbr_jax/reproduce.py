@@ -93,7 +93,7 @@ def markdown_table(rows) -> str:
 
 
 def run(args) -> int:
-    from .io import _atomic
+    from .io import write_atomic
 
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -120,7 +120,7 @@ Wall time: {time.perf_counter() - t0:.1f} s.
 
 {figs}
 """
-    _atomic(out / "report.md", lambda f: f.write(report.encode()))
+    write_atomic(out / "report.md", lambda f: f.write(report.encode()))
     print(table)
     print(f"wrote {out / 'report.md'}")
     return 0
