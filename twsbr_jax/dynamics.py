@@ -6,8 +6,8 @@ with zeta = [theta, s, alpha], zeta_d = [omega, v, alpha_dot], u = [tau_R, tau_L
 generalized disturbance [yaw torque, forward force, pitch torque].
 
 Two layers:
-- scalar kernels (`_mass_terms`, `_bias`, `_rhs`, `accel_scalars`) that take and return plain
-  scalars. The rollout calls these with a tuple-of-scalars state so that, under `vmap`, every
+- scalar kernels (`_mass_terms`, `_bias`, `accel_fast` on precomputed `plant_constants`,
+  `accel_scalars`) that take and return plain scalars. The rollout calls these with a tuple-of-scalars state so that, under `vmap`, every
   quantity becomes one contiguous (batch,) array (PERFORMANCE.md: 3.7x over a stacked vector).
 - the public array API (`accelerations`, `mass_matrix`, `coriolis_matrix`, `gravity_vector`,
   `bias_forces`, `input_matrix`, `friction_forces`, `energy`) used by the controller's nominal
@@ -76,15 +76,6 @@ def _friction(p: Params, omega, v, alpha_dot):
     return _input_map(p, fr, fl)
 
 
-def generalized_rhs(p: Params, alpha, omega, v, alpha_dot, tau_r, tau_l, d1, d2, d3):
-    """B1 sat(u) + Q_friction + D1 - h, three scalars."""
-    tau_r, tau_l = saturate(p, tau_r), saturate(p, tau_l)
-    u1, u2, u3 = _input_map(p, tau_r, tau_l)
-    f1, f2, f3 = _friction(p, omega, v, alpha_dot)
-    h1, h2, h3 = _bias(p, alpha, omega, v, alpha_dot)
-    return u1 + f1 + d1 - h1, u2 + f2 + d2 - h2, u3 + f3 + d3 - h3
-
-
 def solve_mass(p: Params, alpha, q1, q2, q3):
     """M1(alpha)^-1 [q1, q2, q3] in closed form (scalar plus 2x2 block)."""
     m11, m22, m23, m33 = _mass_terms(p, alpha)
@@ -93,9 +84,13 @@ def solve_mass(p: Params, alpha, q1, q2, q3):
 
 
 def accel_scalars(p: Params, alpha, omega, v, alpha_dot, tau_r, tau_l, d1=0.0, d2=0.0, d3=0.0):
-    """(omega_dot, v_dot, alpha_ddot) from scalars: the rollout's hot path."""
-    q = generalized_rhs(p, alpha, omega, v, alpha_dot, tau_r, tau_l, d1, d2, d3)
-    return solve_mass(p, alpha, *q)
+    """(omega_dot, v_dot, alpha_ddot) from scalars.
+
+    The same kernel as the rollout's hot path (`accel_fast`), with the constants derived here:
+    one implementation of the model, checked against the Lagrangian by the tests.
+    """
+    c = plant_constants(p)
+    return accel_fast(c, alpha, omega, v, alpha_dot, input_forces(c, tau_r, tau_l), (d1, d2, d3))
 
 
 def accel_generalized_force(p: Params, alpha, omega, v, alpha_dot, f1, f2, f3, d1, d2, d3):
