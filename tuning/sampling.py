@@ -5,10 +5,9 @@ training batch of N robots is ids 0..N-1 and the held-out validation batch is id
 VALIDATION_OFFSET + 0..M-1 of the same seed: disjoint by construction, and the same robots
 whatever N or M.
 
-When `twsbr_jax.uncertainty` is available its `UncertaintySpec.default(frac)` / `sample_one` are
-used (the Monte Carlo specification: +-frac uniform on masses, inertias, lengths and motor
-friction). Otherwise a minimal sampler with the same convention and the same fields is used
-(`_fallback_sample`), so the tuner works on either side of that module landing.
+The robots come from the Monte Carlo specification itself, `UncertaintySpec.default(frac)` and
+`sample_one` (+-frac uniform on masses, inertias, lengths and motor friction), so a tuned robot
+and a Monte Carlo robot with the same seed and id are the same robot.
 """
 
 from __future__ import annotations
@@ -17,37 +16,13 @@ import jax
 import jax.numpy as jnp
 
 import twsbr_jax as tw
+from twsbr_jax import uncertainty as unc
 from twsbr_jax.rollout import cast_floats
 
 VALIDATION_OFFSET = 1_000_000
 
-_FIELDS = (
-    "body_mass",
-    "wheel_mass",
-    "body_inertia_roll",
-    "body_inertia_pitch",
-    "body_inertia_yaw",
-    "wheel_inertia_axle",
-    "wheel_inertia_diameter",
-    "wheel_radius",
-    "track",
-    "com_height",
-    "motor_friction",
-)
-
-
-def _fallback_sample(plant: tw.Params, frac: float, seed: int, ids, dtype):
-    names = tw.field_names()
-
-    def one(i):
-        key = jax.random.fold_in(jax.random.key(seed), i)
-        fields = {n: jnp.asarray(getattr(plant, n), dtype) for n in names}
-        for n in _FIELDS:
-            z = jax.random.uniform(jax.random.fold_in(key, names.index(n)), (), dtype, -1.0, 1.0)
-            fields[n] = fields[n] * (1 + frac * z)
-        return tw.unchecked(**fields, body_reaction=plant.body_reaction)
-
-    return jax.vmap(one)(jnp.asarray(ids, jnp.uint32))
+# The uncertain fields, in the order of the corner design's columns.
+_FIELDS = unc.DEFAULT_FIELDS
 
 
 def sample_plants(plant: tw.Params, frac: float, seed: int, ids, dtype=jnp.float32) -> tw.Params:
@@ -60,29 +35,19 @@ def sample_plants(plant: tw.Params, frac: float, seed: int, ids, dtype=jnp.float
         dtype: float dtype of the leaves.
     """
     ids = jnp.asarray(ids, jnp.uint32)
-    try:
-        from twsbr_jax import uncertainty as unc
+    spec = unc.UncertaintySpec.default(frac)
+    plant_c = cast_floats(plant, dtype)
+    x0 = tw.State(*([jnp.zeros((), dtype)] * 8))
+    base = tw.Disturbance()
 
-        spec = unc.UncertaintySpec.default(frac)
-        plant_c = cast_floats(plant, dtype)
-        x0 = tw.State(*([jnp.zeros((), dtype)] * 8))
-        base = tw.Disturbance()
+    def one(i):
+        return unc.sample_one(spec, unc.sample_key(seed, i), plant_c, base, x0).params
 
-        def one(i):
-            return unc.sample_one(spec, unc.sample_key(seed, i), plant_c, base, x0).params
-
-        return jax.vmap(one)(ids)
-    except (ImportError, AttributeError):
-        return _fallback_sample(plant, frac, seed, ids, dtype)
+    return jax.vmap(one)(ids)
 
 
 def sampler_name() -> str:
-    try:
-        from twsbr_jax import uncertainty as unc  # noqa: F401
-
-        return "twsbr_jax.uncertainty.sample_one(UncertaintySpec.default(frac))"
-    except ImportError:
-        return "tuning.sampling._fallback_sample"
+    return "twsbr_jax.uncertainty.sample_one(UncertaintySpec.default(frac))"
 
 
 def plackett_burman_12() -> "np.ndarray":
