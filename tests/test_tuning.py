@@ -105,7 +105,7 @@ def test_gradient_matches_central_differences(short_problem):
     pr = short_problem
     rng = np.random.default_rng(1)
     z = jnp.asarray(rng.normal(0, 0.3, pr.gmap.size))
-    val, grad = pr.loss_value_and_grad(z)  # d log(objective) / dz, forward mode
+    val, grad = pr.loss_value_and_grad(z)  # d log(objective) / dz, reverse mode (per-step checkpointing)
     f = lambda zz: float(jnp.log(pr.loss_value(zz)))  # noqa: E731
     assert abs(float(val) - f(z)) < 1e-12
     h = 1e-5

@@ -4,9 +4,12 @@ of the free gain vector z (see `tuning.params`).
 Only the public twsbr_jax API is used: `rollout` is treated as a black box, `vmap`ped over the
 plant batch (and over a population of gain vectors for the derivative-free baseline).
 
-Derivatives are forward mode throughout: with about 11 tuned gains and 40 000 steps, pushing 11
-tangents forward through the scan costs about 2x one forward pass and needs no memory for the
-trajectory, where reverse mode would have to store (or recompute) every step.
+Derivatives: the residual Jacobian of Levenberg-Marquardt is forward mode (11 tangents pushed
+through the scan, no stored trajectory); the gradient of the scalar objective (Adam) is reverse
+mode over a rollout with per-step checkpointing (RolloutConfig.checkpoint=1): one carry per step
+is kept and each step is recomputed in the backward pass. Measured on the cvar problem of
+benchmarks/tuning_vs_cmaes.py (64 robots, 10 000 steps, float32, 2-core CPU): forward 0.10 s,
+forward-mode gradient 1.41 s, reverse mode 1.04 s without checkpointing and 0.62 s with it.
 """
 
 from __future__ import annotations
@@ -51,17 +54,6 @@ def materialized_jacfwd(f):
         return out, jac @ tz
 
     return g
-
-
-def value_and_fwd_grad(f):
-    """(f(z), grad f(z)) by forward mode (vmap of jvp over the basis)."""
-
-    def vg(z):
-        basis = jnp.eye(z.shape[0], dtype=z.dtype)
-        val, grad = jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, 0))(basis)
-        return val, grad
-
-    return vg
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +142,7 @@ class Problem:
         disturbance = tw.Disturbance() if disturbance is None else disturbance
         noise = bool(getattr(disturbance, "has_noise", False))
         self.cfg = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, sensor_noise=noise)
+        self.cfg_grad = dataclasses.replace(self.cfg, checkpoint=1)  # same values; reverse mode recomputes each step
         self.cfg_rec = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, save_every=se, sensor_noise=noise)
         self.cp, self.ref_c, self.dist = cast_floats((cp, self.reference, disturbance), self.dtype)
         self.x0 = initial_state(ccfg, self.cp.nominal, self.ref_c, self.alpha0, self.dtype)
@@ -171,7 +164,7 @@ class Problem:
 
         self.loss_value = jax.jit(self.train_value)
         self.loss_population = jax.jit(jax.vmap(self.train_value))
-        self.loss_value_and_grad = jax.jit(value_and_fwd_grad(lambda z: jnp.log(self.train_value(z))))
+        self.loss_value_and_grad = jax.jit(jax.value_and_grad(lambda z: jnp.log(self.train_value(z, self.cfg_grad))))
         self.residuals = materialized_jacfwd(lambda z: self.residual_scale * self.train_residuals(z))
         self._residual_scale = None
         self.cache = {}  # compiled method steps, shared by runs on this problem (resume, benchmarks)
@@ -194,8 +187,9 @@ class Problem:
         cp = self.cp._replace(gains=cast_floats(self.gmap.decode(z), self.dtype))
         return tw.rollout(cfg, plant, cp, self.ref_c, self.dist, self.x0)
 
-    def _robot_losses(self, z, plants):
-        final, _ = jax.vmap(lambda p: self._final(z, p, self.cfg))(plants)
+    def _robot_losses(self, z, plants, cfg=None):
+        cfg = self.cfg if cfg is None else cfg
+        final, _ = jax.vmap(lambda p: self._final(z, p, cfg))(plants)
         return robot_loss(final.metrics, self.steps, self.duration, self.spec.weights), final
 
     def _objective(self, losses, exact: bool):
@@ -207,9 +201,9 @@ class Problem:
         return cvar_exact(losses, s.cvar_level) if exact else cvar_smooth(losses, s.cvar_level, s.cvar_kappa)
 
     # ------------------------------------------------------------------ what the methods see
-    def train_value(self, z):
+    def train_value(self, z, cfg=None):
         """The training objective (streaming loss, smooth CVaR for `cvar`)."""
-        losses, _ = self._robot_losses(z, self.train_plants)
+        losses, _ = self._robot_losses(z, self.train_plants, cfg)
         return self._objective(losses, exact=False)
 
     def train_residuals(self, z):

@@ -22,7 +22,6 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.ad_checkpoint import checkpoint_name
 
 from . import controller as ctl
 from . import dynamics as dyn
@@ -32,7 +31,11 @@ from .params import Params, validity_mask
 from .references import RefSample, flat_derivatives, lean_angle, time_derivatives
 
 OK, FELL, NONFINITE, INVALID = 0, 1, 2, 3
-_REF_NAME = "twsbr_reference"
+# Control steps whose reference rows are computed together (see `_reference_rows`). Measured on
+# the CPU (64 robots, 2000 steps): blocks of 25 to 100 steps cost 5.3-5.5 us per step, blocks of
+# 200 to 1000 steps 11-15 us (a per-step cost that grows with the table); it also bounds the
+# table's memory when a caller batches the reference itself.
+REF_BLOCK = 100
 STATUS_NAMES = {OK: "ok", FELL: "fell", NONFINITE: "nonfinite", INVALID: "invalid"}
 
 
@@ -141,15 +144,48 @@ def reference_sample(cfg: ctl.ControllerConfig, nominal: Params, reference, t, r
     return RefSample(th, om, om_d, s_d, v, v_d, al[0], al[1], al[2], x_d, y_d)
 
 
-def _integrate_reference(reference, t, h, ref_int):
-    """Advance (s_d, X_d, Y_d) by Simpson's rule (RK4 for a pure function of time)."""
+def _simpson_increment(reference, t, h):
+    """Increments of (s_d, X_d, Y_d) over [t, t + h] by Simpson's rule (RK4 for a pure function
+    of time)."""
 
     def rates(tt):
         th, v = reference.flat(tt)
         return v, v * jnp.cos(th), v * jnp.sin(th)
 
     a, b, c = rates(t), rates(t + h / 2), rates(t + h)
-    return tuple(y + h / 6 * (ai + 4 * bi + ci) for y, ai, bi, ci in zip(ref_int, a, b, c))
+    return tuple(h / 6 * (ai + 4 * bi + ci) for ai, bi, ci in zip(a, b, c))
+
+
+class RefRow(NamedTuple):
+    """What one control step needs from the reference, a function of time only."""
+
+    sample: RefSample  # at t_k; its s, X, Y are zero (they come from the integrated carry)
+    theta_next: Any  # reference heading at t_{k+1} (for the heading metric)
+    increment: tuple  # increments of (s_d, X_d, Y_d) over [t_k, t_{k+1}]
+
+
+def _reference_rows(cfg: RolloutConfig, nominal: Params, reference, k0, n: int, dtype) -> RefRow:
+    """The reference rows of control steps k0 .. k0 + n - 1, computed at once (vmap over time).
+
+    Why: the reference is a function of time, usually shared by the whole batch (unbatched under
+    vmap), so evaluated inside the step it is some fifty scalar kernels per step that each cost
+    a launch (half of all kernels of a 64-robot step). As a table it costs a few vector kernels
+    per block and the loop reads one row per step, as the numba baseline does. Same formulas,
+    same values.
+    """
+    tc = cfg.control_period
+
+    def row(k):
+        t = k.astype(dtype) * tc
+        zero = jnp.zeros_like(t)
+        sample = reference_sample(cfg.controller, nominal, reference, t, (zero, zero, zero))
+        inc = (zero, zero, zero)
+        for j in range(cfg.substeps):
+            inc = tuple(a + b for a, b in zip(inc, _simpson_increment(reference, t + j * cfg.dt, cfg.dt)))
+        theta_next, _ = reference.flat(t + tc)
+        return RefRow(sample, theta_next, inc)
+
+    return jax.vmap(row)(k0 + jnp.arange(n, dtype=jnp.int32))
 
 
 def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u, consts=None, materialize=None):
@@ -210,27 +246,31 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
     limit = plant.torque_limit
     # Loop invariants, computed once per robot rather than inside every fused loop of every step.
     consts = dyn.plant_constants(plant)
+    # Per-robot copies of the gains (batched like the plant under vmap, unchanged otherwise):
+    # reverse mode then accumulates their cotangents per robot inside the loop and sums over the
+    # batch once, after it, instead of two reduction kernels per gain and step (42 of the 239
+    # kernels of a backward step, measured).
+    per_robot = jax.lax.stop_gradient(0 * plant.body_mass)
+    cp = cp._replace(gains=jax.tree.map(lambda g: g + per_robot, cp.gains))
 
-    def control_step(carry: Carry, _):
+    def control_step(carry: Carry, row: RefRow):
         x, k = carry.x, carry.k
         t = k.astype(dtype) * tc
-        ref = reference_sample(ccfg, cp.nominal, reference, t, carry.ref_int)
-        # Under `checkpoint` the reference (a few numbers per step, usually shared by the whole
-        # batch) is kept rather than recomputed by the backward pass.
-        ref = jax.tree.map(lambda v: checkpoint_name(v, _REF_NAME), ref)
+        s_d, x_d, y_d = carry.ref_int
+        ref = row.sample._replace(s=s_d, X=x_d, Y=y_d)
         meas = disturbance.measure(x, k) if cfg.sensor_noise else x
         mat = _materializer(x.X)
         out = ctl.control(ccfg, cp, meas, ref, carry.integral, mat)
         out = out._replace(u=tuple(mat(ui) for ui in out.u))
         accel = _plant_accel(cfg, plant, disturbance, out.u, consts, mat)
-        xn, ref_int = x, carry.ref_int
+        xn = x
         for j in range(cfg.substeps):
             tj = t + j * cfg.dt
             if cfg.integrator == "rk4":
                 xn = rk4_step(accel, tj, xn, cfg.dt, mat)
             else:
                 xn = step_fn(accel)(tj, xn, cfg.dt)
-            ref_int = _integrate_reference(reference, tj, cfg.dt, ref_int)
+        ref_int = tuple(a + b for a, b in zip(carry.ref_int, row.increment))
         xn = State(*(mat(v) for v in xn))
         integral = tuple(i + tc * g for i, g in zip(carry.integral, out.integrand))
 
@@ -246,7 +286,7 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
 
         # Metrics at t_{k+1}, against the reference at the same time.
         t1 = t + tc
-        th_d, _ = reference.flat(t1)
+        th_d = row.theta_next
         pos_sq = (x_new.X - ref_int[1]) ** 2 + (x_new.Y - ref_int[2]) ** 2
         pos_err = safe_sqrt(pos_sq)
         settled = t1 > cfg.settle_time
@@ -297,44 +337,61 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         k=jnp.zeros((), jnp.int32),
         metrics=Metrics.zeros(dtype),
     )
-    if not cfg.save_every:
-        if cfg.checkpoint:
-            return _checkpointed_scan(control_step, carry0, cfg.steps, cfg.checkpoint), None
-        final, _ = jax.lax.scan(control_step, carry0, None, length=cfg.steps)
-        return final, None
+    def steps_from(step, carry, n):
+        """n control steps from `carry`, their reference rows computed first."""
+        rows = _reference_rows(cfg, cp.nominal, reference, carry.k, n, dtype)
+        return jax.lax.scan(step, carry, rows)
 
-    def block(carry, _):
-        carry, recs = jax.lax.scan(control_step, carry, None, length=cfg.save_every)
-        return carry, jax.tree.map(lambda a: a[-1], recs)
+    if cfg.save_every:
 
-    final, recs = jax.lax.scan(block, carry0, None, length=cfg.steps // cfg.save_every)
-    return final, recs
+        def block(carry, _):
+            carry, recs = steps_from(control_step, carry, cfg.save_every)
+            return carry, jax.tree.map(lambda a: a[-1], recs)
+
+        return jax.lax.scan(block, carry0, None, length=cfg.steps // cfg.save_every)
+    return _segmented_scan(steps_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
 
 
-def _checkpointed_scan(step, carry, steps: int, segment: int):
-    """`steps` applications of `step` under two levels of `jax.checkpoint`: every step is
-    rematerialized (reverse mode keeps a step's carry, not its hundreds of intermediates), and
-    the steps are grouped in segments of `segment` whose boundary carries alone are kept across
-    the whole horizon (the remainder runs as one more, shorter, segment). segment == 1: per-step
-    checkpointing only. Same forward values."""
-    # prevent_cse=False is safe inside a scan (JAX docs) and lets XLA share work across steps.
-    step = jax.checkpoint(step, prevent_cse=False, policy=jax.checkpoint_policies.save_only_these_names(_REF_NAME))
-    if segment == 1:
-        return jax.lax.scan(step, carry, None, length=steps)[0]
+def _segmented_scan(steps_from, step, carry, steps: int, checkpoint: int):
+    """`steps` applications of `step`, in segments that share one reference table.
+
+    checkpoint 0: segments of REF_BLOCK steps (or fewer: a divisor of `steps` when there is a
+    good one, so that no remainder segment is compiled as a second copy of the step).
+    checkpoint >= 1: every step is rematerialized under `jax.checkpoint` (reverse mode keeps a
+    step's carry, not its hundreds of intermediates); checkpoint k > 1 also makes each segment of
+    k steps a `jax.checkpoint`, whose boundary carries alone are kept across the horizon.
+    Same forward values in every case.
+    """
+    if checkpoint:
+        # prevent_cse=False is safe inside a scan (JAX docs) and lets XLA share work across steps.
+        step = jax.checkpoint(step, prevent_cse=False)
+    segment = checkpoint if checkpoint > 1 else _block_size(steps)
 
     def run(n):
-        @jax.checkpoint
         def seg(c, _):
-            c, _ = jax.lax.scan(step, c, None, length=n)
-            return c, None
+            return steps_from(step, c, n)[0], None
 
-        return seg
+        return jax.checkpoint(seg) if checkpoint > 1 else seg
 
     n_seg, rest = divmod(steps, segment)
-    carry, _ = jax.lax.scan(run(segment), carry, None, length=n_seg)
+    if n_seg == 1 and not rest:
+        return run(segment)(carry, None)[0]
+    if n_seg:
+        carry, _ = jax.lax.scan(run(segment), carry, None, length=n_seg)
     if rest:
         carry, _ = run(rest)(carry, None)
     return carry
+
+
+def _block_size(steps: int) -> int:
+    """Steps per reference table: all of them up to REF_BLOCK, else the largest divisor of
+    `steps` in [REF_BLOCK / 4, REF_BLOCK], else REF_BLOCK (with a remainder segment)."""
+    if steps <= REF_BLOCK:
+        return steps
+    for d in range(REF_BLOCK, REF_BLOCK // 4 - 1, -1):
+        if steps % d == 0:
+            return d
+    return REF_BLOCK
 
 
 def safe_sqrt(x):
