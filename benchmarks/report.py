@@ -59,6 +59,12 @@ def markdown(res: dict) -> str:
         for a in g.get(key, []):
             ra = f"{a['ratio']:.2f}" if "ratio" in a else ""
             lines.append(f"| {a['horizon_steps']} | {a['checkpoint']} ({MODES[key]}) | {a['grad_memory_bytes'] / 1e6:.1f} | {ra} |")
+    vb = res.get("grad_over_forward_vs_batch") or {}
+    if vb:
+        lines += ["", "value_and_grad / forward against the batch (checkpoint 1, "
+                  f"{next(iter(vb.values()))['horizon_steps']} steps):", "", "| robots | value_and_grad / forward |",
+                  "|---|---|"]
+        lines += [f"| {b} | {vb[b]['ratio']:.2f} |" for b in sorted(vb, key=int)]
     s = res["throughput_vs_batch"]
     lines += ["", f"| batch | JAX f32 | JAX f64 | numba f64 | (M robot-steps/s, {s['horizon_steps']} steps) |",
               "|---|---|---|---|---|"]

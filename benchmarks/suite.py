@@ -166,10 +166,11 @@ def grad_point(batch, steps, checkpoint, repeats, forward=None) -> dict:
     out = {"batch": batch, "horizon_steps": steps, "checkpoint": checkpoint, "dtype": "float32",
            "grad_compile_s": vg_s, "grad_memory_bytes": wl.memory_bytes(vg)}
     if forward is not None:
-        tf = tm.time_jax(forward[0], (gains,), repeats)
-        tg = tm.time_jax(vg, (gains,), repeats)
-        out.update(forward_s=tf["median_s"], value_and_grad_s=tg["median_s"], forward_compile_s=forward[1],
-                   ratio=tg["median_s"] / tf["median_s"], forward_memory_bytes=wl.memory_bytes(forward[0]))
+        # forward and value_and_grad alternately: the ratio is the median of per-round ratios
+        pr = tm.paired_rounds(lambda: jax.block_until_ready(forward[0](gains)),
+                              lambda: jax.block_until_ready(vg(gains)), repeats + 2)
+        out.update(forward_s=pr["a_median_s"], value_and_grad_s=pr["b_median_s"], forward_compile_s=forward[1],
+                   ratio=pr["ratio_b_over_a"], forward_memory_bytes=wl.memory_bytes(forward[0]))
     return out
 
 
@@ -223,7 +224,7 @@ def sizes(quick: bool, tiny: bool = False) -> dict:
                     sweep_steps=HEADLINE_STEPS, gbatch=256, horizons=[250, 1000], timed={250, 1000})
     return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=5, py_steps=400,
                 batches=[1, 16, 256, 1024, 4096, 16384, 65536], sweep_steps=1000, gbatch=256,
-                horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000})
+                horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000}, other_gbatches=[64, 1024])
 
 
 def run_suite(quick: bool = True, tiny: bool = False) -> dict:
@@ -253,18 +254,11 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
         _log(f"  JAX 1 device {one_dev['value'] / 1e6:.2f} M steps/s")
     # The machine may be shared: time JAX and numba alternately and take the median of the
     # per-round ratios (each figure is also the median of its own rounds).
-    rounds = []
-    for _ in range(reps + 2):
-        t0 = time.perf_counter()
-        jx["_call"]()
-        t1 = time.perf_counter()
-        nb["_call"]()
-        rounds.append((t1 - t0, time.perf_counter() - t1))
-    tj = statistics.median(r[0] for r in rounds)
-    tn = statistics.median(r[1] for r in rounds)
+    pr = tm.paired_rounds(jx["_call"], nb["_call"], reps + 2)
+    tj, tn = pr["a_median_s"], pr["b_median_s"]
     jx["value"], nb["value"] = HEADLINE_BATCH * steps / tj, HEADLINE_BATCH * steps / tn
-    jx["paired_rounds_s"] = nb["paired_rounds_s"] = rounds
-    jx["ratio_to_numba"] = statistics.median(r[1] / r[0] for r in rounds)
+    jx["paired_rounds_s"] = nb["paired_rounds_s"] = pr["rounds_s"]
+    jx["ratio_to_numba"] = pr["ratio_b_over_a"]
     _log(f"  paired: JAX {jx['value'] / 1e6:.2f}, numba {nb['value'] / 1e6:.2f} M steps/s, "
          f"median ratio {jx['ratio_to_numba']:.2f}")
     res["jax_steps_per_second"] = jx
@@ -311,6 +305,22 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
         "forward_s": best["forward_s"], "value_and_grad_s": best["value_and_grad_s"],
         "all_modes": {str(g["checkpoint"]): g["ratio"] for g in cands},
     }
+
+    # the same ratio at other batch sizes (per-step checkpointing, the longest timed horizon):
+    # XLA:CPU launches one kernel per fusion, so small batches pay more per robot in the
+    # backward pass, whose step has about three times the kernels of a forward step
+    res["grad_over_forward_vs_batch"] = {}
+    for b in sz.get("other_gbatches", []):
+        n = max(timed)
+        g = grad_point(b, n, 1, reps, forward=forward_loss(b, n))
+        res["grad_over_forward_vs_batch"][str(b)] = {"ratio": g["ratio"], "checkpoint": 1, "horizon_steps": n,
+                                                       "forward_s": g["forward_s"], "value_and_grad_s": g["value_and_grad_s"]}
+        _log(f"grad batch {b}, horizon {n}, checkpoint 1: value_and_grad / forward {g['ratio']:.2f}")
+    ps = [g for g in grad["per_step"] if g["horizon_steps"] == max(timed) and "ratio" in g]
+    if ps:
+        res["grad_over_forward_vs_batch"][str(gbatch)] = {"ratio": ps[0]["ratio"], "checkpoint": 1,
+                                                           "horizon_steps": max(timed), "forward_s": ps[0]["forward_s"],
+                                                           "value_and_grad_s": ps[0]["value_and_grad_s"]}
 
     # compile time of each public entry point (the batched forward and the gradient were
     # compiled above: their measured compile times are reused)

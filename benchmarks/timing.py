@@ -31,3 +31,20 @@ def time_runs(call, repeats: int = 5) -> dict:
 
 def time_jax(compiled, args, repeats: int = 5) -> dict:
     return time_runs(lambda: jax.block_until_ready(compiled(*args)), repeats)
+
+
+def paired_rounds(call_a, call_b, rounds: int) -> dict:
+    """Time `call_a` and `call_b` alternately, `rounds` times (both warmed up first): on a shared,
+    noisy machine a slow spell then hits both sides of a round, and the median of the per-round
+    ratios b / a is steadier than a ratio of separate medians."""
+    call_a()
+    call_b()
+    pairs = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        call_a()
+        t1 = time.perf_counter()
+        call_b()
+        pairs.append((t1 - t0, time.perf_counter() - t1))
+    return {"a_median_s": statistics.median(p[0] for p in pairs), "b_median_s": statistics.median(p[1] for p in pairs),
+            "ratio_b_over_a": statistics.median(p[1] / p[0] for p in pairs), "rounds_s": pairs}

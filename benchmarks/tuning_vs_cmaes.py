@@ -2,22 +2,24 @@
 
     python benchmarks/tuning_vs_cmaes.py [--out benchmarks/results] [--quick] [--corners K] [--only cvar]
 
-`--corners K`: K of the 64 cvar training robots are corners of the +-20 % box (Plackett-Burman,
-tuning/sampling.py) instead of random draws; the held-out robots stay random. Measured with
-K = 12 in benchmarks/results/tuning_vs_cmaes_corners12/ (the shipped top-level results use K = 0).
+`--corners K` (default 12): K of the 64 cvar training robots are corners of the +-20 % box
+(Plackett-Burman, tuning/sampling.py) instead of random draws; the held-out robots stay random.
+Without corners every method overfits the 64 draws (measured in an earlier session: the held-out
+cost of LM stays at its start, CMA-ES's falls 2.2x where it falls 23x with corners).
 
-Two problems, each tuned from the default gains by the default method (Levenberg-Marquardt,
-forward-mode Jacobian) and by CMA-ES (pycma, population 12, simulated at once with vmap), on
-the same loss; the clock counts the optimiser's own steps (validation excluded), after a
-warm-up compile that is timed and reported separately:
+Two problems, each tuned from the default gains by every gradient method (Levenberg-Marquardt
+with a forward-mode Jacobian, L-BFGS and Adam with reverse-mode gradients) and by CMA-ES (pycma,
+population 12, simulated at once with vmap), on the same loss; the clock counts the optimiser's
+own steps (validation excluded), after a warm-up compile that is timed and reported separately:
 
 1. nominal: the paper figure eight (40 s, 1 ms), one nominal robot.
 2. cvar: CVaR_0.9 over 64 robots with +-20 % parameter uncertainty, validated on 128 held-out
    robots; one lap of the figure eight (20 s) at dt 2 ms while tuning, to keep the CMA-ES run
    affordable on a 2-core machine.
 
-For each: the baseline's best validation cost and the time it needed to reach it, the time the
-default method needed to reach the same cost, and the ratio (the issue asks for <= 1/3). One
+For each: the baseline's best validation cost and the time it needed to reach it, the time each
+gradient method needed to reach the same cost, and the ratio (the issue asks for <= 1/3 for the
+default method, `tuning.optimize.default_method`). One
 PNG shows validation cost against wall time, both methods, both problems.
 
 Robustness: gains tuned with `nominal` and with `cvar` (same horizon, dt and start) are
@@ -38,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tuning.optimize import tune
+from tuning.optimize import default_method, tune
 from tuning.problem import Problem, ProblemSpec
 from tuning.sampling import sample_plants
 
@@ -60,49 +62,53 @@ def _best_time(curve):
     return best, _time_to(curve, best)
 
 
-def compare(name, spec, lm_iters, cma_budget, cma_iters, log):
-    rows = {}
+# The gradient methods, each with its settings for this benchmark (Adam's learning rate 0.3 was
+# the best of 0.1 and 0.3 on the cvar problem; a larger step is what lets it reach the box edge).
+GRADIENT_METHODS = {"lm": {}, "lbfgs": {}, "adam": {"lr": 0.3}}
+LABELS = {"lm": "Levenberg-Marquardt", "lbfgs": "L-BFGS (optax)", "adam": "Adam, lr 0.3", "cmaes": "CMA-ES, population 12 (vmap)"}
+
+
+def compare(name, spec, iters, cma_budget, log):
+    """Every gradient method and CMA-ES on one problem, from the default gains, same loss."""
     pr = Problem(spec)
-    log(f"[{name}] LM ...")
-    lm = tune(pr, "lm", lm_iters, progress=False, warmup=True, patience=15)
-    log(f"[{name}] LM: best val {lm['best_val']:.4g} in {lm['wall_s']:.1f} s ({lm['iterations']} it, {lm['stopped']}), compile {lm['compile_s']:.1f} s")
+    runs = {}
+    for m, kw in GRADIENT_METHODS.items():
+        log(f"[{name}] {m} ...")
+        r = tune(pr, m, iters[m], progress=False, warmup=True, patience=15, method_kwargs=kw)
+        log(f"[{name}] {m}: best val {r['best_val']:.4g} in {r['wall_s']:.1f} s ({r['iterations']} it, {r['stopped']}), "
+            f"compile {r['compile_s']:.1f} s")
+        runs[m] = r
     log(f"[{name}] CMA-ES ...")
-    cma = tune(pr, "cmaes", cma_iters, progress=False, warmup=True, patience=10**9, time_budget=cma_budget)
+    cma = tune(pr, "cmaes", 100000, progress=False, warmup=True, patience=10**9, time_budget=cma_budget)
     log(f"[{name}] CMA-ES: best val {cma['best_val']:.4g} in {cma['wall_s']:.1f} s ({cma['iterations']} gen), compile {cma['compile_s']:.1f} s")
-    c_lm, c_cma = _curve(lm), _curve(cma)
-    cma_best, cma_t = _best_time(c_cma)
-    lm_t = _time_to(c_lm, cma_best)
-    start = lm["history"][0]["val"]
-    rows = dict(
-        problem=name,
-        start_val=start,
-        cmaes_best_val=cma_best,
-        cmaes_time_to_best_s=cma_t,
-        cmaes_wall_s=cma["wall_s"],
-        cmaes_generations=cma["iterations"],
-        cmaes_rollouts=cma["history"][-1]["evals"],
-        cmaes_compile_s=cma["compile_s"],
-        lm_best_val=lm["best_val"],
-        lm_time_to_cmaes_best_s=lm_t,
-        lm_wall_s=lm["wall_s"],
-        lm_iterations=lm["iterations"],
-        lm_compile_s=lm["compile_s"],
-        ratio=(lm_t / cma_t) if (lm_t is not None and cma_t) else None,
-        ratio_with_compile=((lm_t + lm["compile_s"]) / (cma_t + cma["compile_s"])) if (lm_t is not None and cma_t) else None,
-    )
-    log(f"[{name}] ratio {rows['ratio']}")
-    return rows, {"lm": c_lm, "cmaes": c_cma, "start": start}, pr, lm, cma
+    runs["cmaes"] = cma
+    curves = {m: _curve(r) for m, r in runs.items()}
+    cma_best, cma_t = _best_time(curves["cmaes"])
+    default = default_method(spec.objective)
+    row = dict(problem=name, default_method=default, start_val=runs["lm"]["history"][0]["val"],
+               cmaes_best_val=cma_best, cmaes_time_to_best_s=cma_t, cmaes_wall_s=cma["wall_s"],
+               cmaes_generations=cma["iterations"], cmaes_rollouts=cma["history"][-1]["evals"],
+               cmaes_compile_s=cma["compile_s"], methods={})
+    for m in GRADIENT_METHODS:
+        r, t = runs[m], _time_to(curves[m], cma_best)
+        row["methods"][m] = dict(best_val=r["best_val"], time_to_cmaes_best_s=t, wall_s=r["wall_s"],
+                                 iterations=r["iterations"], compile_s=r["compile_s"],
+                                 ratio=(t / cma_t) if (t is not None and cma_t) else None,
+                                 best_z=np.asarray(r["best_z"]).tolist())
+        log(f"[{name}] {m}: time to CMA-ES best {t}, ratio {row['methods'][m]['ratio']}")
+    row["cmaes_best_z"] = np.asarray(cma["best_z"]).tolist()
+    return row, {**curves, "start": row["start_val"]}, runs
 
 
-def robustness(spec_nom, spec_cvar, z_nom, z_cvar, g0, n_eval, seed, log, z_cvar_cma=None):
-    """Both gain sets on a fresh held-out batch, full figure eight at 1 ms."""
+def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
+    """Gain sets on a fresh held-out batch, full figure eight at 1 ms: tuned on the nominal robot
+    (LM), the default gains, and tuned on cvar by each method (z_cvar: {method: z})."""
     ev_spec = ProblemSpec(objective="mean", samples=1, val_samples=n_eval, seed=seed, dtype="float32",
                           switching=spec_cvar.switching)
     pr = Problem(ev_spec)
     out = {}
-    sets = {"nominal (LM)": (spec_nom, z_nom), "cvar (LM)": (spec_cvar, z_cvar), "default": (spec_nom, None)}
-    if z_cvar_cma is not None:
-        sets["cvar (CMA-ES)"] = (spec_cvar, z_cvar_cma)
+    sets = {"nominal (LM)": (spec_nom, z_nom), "default": (spec_nom, None)}
+    sets.update({f"cvar ({LABELS[m].split(',')[0]})": (spec_cvar, z) for m, z in z_cvar.items()})
     for label, (spec, z) in sets.items():
         if z is None:
             gains = g0
@@ -135,7 +141,10 @@ def plot(curves, path):
 
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4.5))
     for ax, (name, c) in zip(np.atleast_1d(axes), curves.items()):
-        for key, lab, col in (("lm", "Levenberg-Marquardt (default)", "C0"), ("cmaes", "CMA-ES, population 12 (vmap)", "C3")):
+        for key, col in zip(LABELS, ("C0", "C2", "C1", "C3")):
+            if key not in c:
+                continue
+            lab = LABELS[key] + (" (default)" if key == c.get("default") else "")
             t = np.array([p[0] for p in c[key]])
             v = np.minimum.accumulate(np.array([p[1] for p in c[key]]))
             ax.semilogy(np.r_[0.0, t], np.r_[c["start"], v], "-", drawstyle="steps-post", color=col, lw=1.8, label=lab)
@@ -157,8 +166,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="short horizons and budgets (a smoke test)")
     ap.add_argument("--cma-budget-nominal", type=float, default=150.0, help="CMA-ES wall budget [s]")
     ap.add_argument("--cma-budget-cvar", type=float, default=300.0, help="CMA-ES wall budget [s]")
-    ap.add_argument("--corners", type=int, default=0,
-                    help="cvar problem: this many of the 64 training robots are corners of the box (default 0)")
+    ap.add_argument("--corners", type=int, default=12,
+                    help="cvar problem: this many of the 64 training robots are corners of the box (default 12)")
     ap.add_argument("--only", choices=["nominal", "cvar"], default=None)
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -178,17 +187,19 @@ def main(argv=None):
             corners=min(args.corners, 8 if q else 64),
             dtype="float32", duration=4.0 if q else 20.0, dt=2e-3, save_every=5),
     }
-    budgets = [(40, 20.0 if q else args.cma_budget_nominal), (20, 20.0 if q else args.cma_budget_cvar)]
+    budgets = [({"lm": 40, "lbfgs": 60, "adam": 150}, 20.0 if q else args.cma_budget_nominal),
+               ({"lm": 20, "lbfgs": 60, "adam": 150}, 20.0 if q else args.cma_budget_cvar)]
+    if q:
+        budgets = [({m: 5 for m in GRADIENT_METHODS}, b) for _, b in budgets]
     table, curves, runs = [], {}, {}
-    for (name, spec), (lm_iters, budget) in zip(specs.items(), budgets):
+    for (name, spec), (iters, budget) in zip(specs.items(), budgets):
         if args.only and not name.startswith(args.only):
             continue
-        row, c, pr, lm, cma = compare(name, spec, lm_iters, budget, 100000, log)
-        row["lm_best_z"] = np.asarray(lm["best_z"]).tolist()
-        row["cmaes_best_z"] = np.asarray(cma["best_z"]).tolist()
+        row, c, r = compare(name, spec, iters, budget, log)
+        c["default"] = row["default_method"]
         table.append(row)
         curves[name] = c
-        runs[name] = (spec, lm, cma)
+        runs[name] = (spec, r)
     plot(curves, out / "tuning_vs_cmaes.png")
     result = {"device": jax.devices()[0].device_kind, "platform": platform.platform(), "table": table,
               "curves": curves}
@@ -200,11 +211,11 @@ def main(argv=None):
                                save_every=spec_cvar.save_every)
         log("[robustness] nominal tuning on the same horizon/dt as cvar ...")
         lm_nom = tune(Problem(spec_nom), "lm", 30, progress=False, patience=15)
-        z_cvar = runs[cname][1]["best_z"]
+        z_cvar = {m: r["best_z"] for m, r in runs[cname][1].items()}
         result["robustness"] = robustness(spec_nom, spec_cvar, lm_nom["best_z"], z_cvar,
-                                          tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log,
-                                          z_cvar_cma=runs[cname][2]["best_z"])
-        result["robustness_setup"] = ("both tuned from the default gains with LM on the cvar problem's horizon and dt; "
+                                          tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log)
+        result["robustness_setup"] = ("nominal: tuned from the default gains with LM on the cvar problem's horizon and dt; "
+                                      "cvar: each method's best gains of the comparison above; "
                                       "evaluated on 256 fresh robots (+-20 %, seed 12345, ids 1000000+), "
                                       "full 40 s figure eight at 1 ms, tanh switching")
     from twsbr_jax.io import write_json_atomic

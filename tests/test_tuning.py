@@ -53,9 +53,18 @@ def test_cvar_helpers():
     # mean of the worst 10 of 1..100 is 95.5; the RU estimator at the empirical quantile
     # (90.1 by linear interpolation) gives 90.1 + (0.9 + ... + 9.9) / 100 / 0.1 = 95.5 too
     assert abs(float(cvar_exact(x, 0.9)) - 95.5) < 1e-9
-    # smoothing only adds (softplus >= hinge), by at most kappa t log 2 / (1 - level) per sample mean
+    # smoothing only adds (softplus >= hinge, and min over t of the hinge form is the exact
+    # CVaR), by at most tau log 2 / (1 - level) with tau = kappa * mean(x) = 0.505
     s = float(cvar_smooth(x, 0.9, 0.01))
-    assert float(cvar_exact(x, 0.9)) <= s <= float(cvar_exact(x, 0.9)) + 0.01 * 90.1 * math.log(2) / 0.1
+    assert float(cvar_exact(x, 0.9)) <= s <= float(cvar_exact(x, 0.9)) + 0.01 * 50.5 * math.log(2) / 0.1
+    # value and gradient agree (t* is the exact minimiser, so its own dependence drops out):
+    # compare the gradient with central differences of the value, in float64
+    y = jnp.asarray(np.random.default_rng(3).lognormal(0, 1, 64))
+    g = np.asarray(jax.grad(lambda v: cvar_smooth(v, 0.9, 0.1))(y))
+    h = 1e-6
+    fd = np.array([(float(cvar_smooth(y.at[i].add(h), 0.9, 0.1)) - float(cvar_smooth(y.at[i].add(-h), 0.9, 0.1)))
+                   / (2 * h) for i in range(64)])
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)  # the quantile-held version is off by 0.1
 
 
 # ------------------------------------------------------------------ shipped gains
@@ -152,7 +161,7 @@ def test_fall_gives_finite_loss_with_useful_gradient(falling_problem):
     assert lower < float(jnp.exp(logv))
 
 
-@pytest.mark.parametrize("method", ["lm", "adam"])
+@pytest.mark.parametrize("method", ["lm", "lbfgs", "adam"])
 def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     pr = falling_problem
     res = tune(pr, method, 6, progress=False, patience=100, method_kwargs={"lr": 0.1})
@@ -164,12 +173,13 @@ def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     assert 0 < float(g.c) < float(tw.critical_c(pr.nominal))
 
 
-def test_resume_continues_where_it_stopped(short_problem, tmp_path):
+@pytest.mark.parametrize("method", ["lm", "lbfgs"])
+def test_resume_continues_where_it_stopped(short_problem, tmp_path, method):
     pr = short_problem
-    full = tune(pr, "lm", 4, out_dir=tmp_path / "a", checkpoint_every=2, progress=False, patience=100)
-    part = tune(pr, "lm", 2, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, patience=100)
+    full = tune(pr, method, 4, out_dir=tmp_path / "a", checkpoint_every=2, progress=False, patience=100)
+    part = tune(pr, method, 2, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, patience=100)
     assert part["iterations"] == 2
-    resumed = tune(pr, "lm", 4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, patience=100,
+    resumed = tune(pr, method, 4, out_dir=tmp_path / "b", checkpoint_every=2, progress=False, patience=100,
                    resume=True)
     assert resumed["iterations"] == 4 and len(resumed["history"]) == len(full["history"]) == 5
     for a, b in zip(full["history"], resumed["history"]):

@@ -39,7 +39,7 @@ def _level(text: str) -> float:
 
 
 def add_arguments(p) -> None:
-    from .optimize import DEFAULT_METHOD, METHODS
+    from .optimize import DEFAULTS, METHODS
     from .problem import OBJECTIVES
 
     add_common(p, scenario_default="figure8")
@@ -48,18 +48,21 @@ def add_arguments(p) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default="nominal",
                    help="nominal: one robot; mean / cvar: over --samples sampled robots")
     p.add_argument("--samples", type=positive_int, default=64, help="training robots (mean, cvar)")
-    p.add_argument("--corners", type=int, default=0,
+    p.add_argument("--corners", type=int, default=None,
                    help="of the --samples training robots, this many (<= 24) are corners of the +-FRAC box "
-                        "(Plackett-Burman design and mirror); the held-out robots stay random")
+                        "(Plackett-Burman design and mirror); the held-out robots stay random. Default for mean "
+                        "and cvar: min(12, samples) (without corners a robust tuner overfits its random draws)")
     p.add_argument("--val-samples", type=positive_int, default=128, help="held-out validation robots (mean, cvar)")
     p.add_argument("--uncertainty", type=_fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
     p.add_argument("--cvar-level", type=_level, default=0.9, help="CVaR level: mean of the worst (1 - level) fraction")
     p.add_argument("--iterations", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
-                   help=f"lm: Levenberg-Marquardt (forward-mode Jacobian), adam, cmaes (CMA-ES, population "
-                        f"by vmap); default {DEFAULT_METHOD} (the fastest to a good validation cost, measured)")
-    p.add_argument("--lr", type=float, default=0.05, help="Adam learning rate (log-gain units)")
+    p.add_argument("--method", choices=METHODS, default=None,
+                   help="lm: Levenberg-Marquardt (forward-mode Jacobian), lbfgs (optax L-BFGS) and adam "
+                        "(reverse-mode gradients), cmaes (CMA-ES, population by vmap); default by objective, "
+                        f"the fastest measured to the best held-out cost: {DEFAULTS}")
+    p.add_argument("--lr", type=float, default=0.3,
+                   help="Adam peak learning rate (log-gain units, cosine decay; 0.3 measured best of 0.1 and 0.3)")
     p.add_argument("--popsize", type=positive_int, default=12, help="CMA-ES population")
     p.add_argument("--patience", type=positive_int, default=15, help="early stop after this many iterations without a better validation cost")
     p.add_argument("--checkpoint-every", type=positive_int, default=5)
@@ -89,7 +92,7 @@ def run(args) -> int:
     from twsbr_jax.io import write_json_atomic
 
     from . import plots
-    from .optimize import tune
+    from .optimize import default_method, tune
     from .problem import Problem, ProblemSpec
     from .sampling import sampler_name
 
@@ -104,6 +107,8 @@ def run(args) -> int:
     else:  # called as a function (tests): no command line to record
         command = "twsbr tune (called from Python: twsbr_jax.cli.main)"
 
+    if args.corners is None:
+        args.corners = 0 if args.objective == "nominal" else min(12, args.samples)
     try:
         spec = ProblemSpec(
             scenario=args.scenario, preset=args.preset, objective=args.objective, samples=args.samples,
@@ -125,6 +130,8 @@ def run(args) -> int:
     l0 = float(problem.loss_value(jnp.asarray(z0, problem.dtype)))
     if not math.isfinite(l0):
         raise UserError("the start gains give a non-finite loss")
+    if args.method is None:
+        args.method = default_method(args.objective)
     print(f"tuning {len(z0)} gains ({', '.join(problem.gmap.names)}) with {args.method} on "
           f"{args.scenario}, objective {args.objective}"
           + (f" over {problem.n_train} robots (+-{args.uncertainty:.0%}, {args.val_samples} held out)"

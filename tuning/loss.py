@@ -109,17 +109,30 @@ def cvar_exact(losses, level: float):
     return t + jnp.mean(jnp.maximum(losses - t, 0.0)) / (1.0 - level)
 
 
-def cvar_terms(losses, level: float, kappa: float):
-    """(t, smooth excess_i) of the smooth CVaR  t + mean(excess) / (1 - level).
+def cvar_terms(losses, level: float, kappa: float, iterations: int = 60):
+    """(t*, smooth excess_i) of the smooth CVaR  min_t  t + mean(excess_i(t)) / (1 - level).
 
-    Rockafellar-Uryasev with the hinge replaced by a softplus of temperature kappa * t (relative,
-    so the smoothing follows the loss as it falls by orders of magnitude), and t held at the
-    empirical level-quantile without gradient: by the envelope theorem d/dt of the RU objective
-    vanishes there, so the gradient with respect to the gains is (nearly) exact.
+    Rockafellar-Uryasev with the hinge replaced by a softplus of temperature tau = kappa *
+    mean(losses) (relative, so the smoothing follows the loss as it falls by orders of
+    magnitude). The minimising t* is found exactly, by bisection on dF/dt = 1 - mean(sigmoid(
+    (L - t) / tau)) / (1 - level) (monotone: F is convex in t), and held without gradient: by
+    the envelope theorem the gradient of min_t F is dF/dz at t*, so the objective's value and its
+    gradient agree, which a line search (L-BFGS) relies on. (Holding t at the empirical quantile
+    instead, as an earlier version did, gives a gradient that is not the derivative of the
+    value, and L-BFGS stalled on it.)
     """
-    t = jax.lax.stop_gradient(jnp.quantile(losses, level))
-    temp = kappa * t + 1e-30
-    excess = temp * jax.nn.softplus((losses - t) / temp)
+    tau = kappa * jnp.mean(losses) + 1e-30
+    lc, tc = jax.lax.stop_gradient(losses), jax.lax.stop_gradient(tau)
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        slope = 1.0 - jnp.mean(jax.nn.sigmoid((lc - mid) / tc)) / (1.0 - level)
+        return jnp.where(slope > 0, lo, mid), jnp.where(slope > 0, mid, hi)
+
+    lo, hi = jax.lax.fori_loop(0, iterations, bisect, (jnp.min(lc) - 40 * tc, jnp.max(lc) + 40 * tc))
+    t = 0.5 * (lo + hi)
+    excess = tau * jax.nn.softplus((losses - t) / tau)
     return t, excess
 
 

@@ -5,14 +5,17 @@ Methods (one `iteration` each):
 - "lm": Levenberg-Marquardt (optimistix) on the residual vector, Jacobian by forward mode
   (`materialized_jacfwd`); one iteration = one optimistix step (one Jacobian), accepted or
   rejected by the trust region.
+- "lbfgs": optax L-BFGS on log(objective) with a zoom line search; reverse-mode gradients.
+  One iteration = one accepted step (1 + line-search gradients).
 - "adam": optax Adam on log(objective) (scale-free), with global-norm clipping, a cosine
   learning-rate schedule and `apply_if_finite` (a non-finite gradient skips the update).
-  Gradient by forward mode. One iteration = one gradient.
+  Reverse-mode gradient with per-step checkpointing. One iteration = one gradient.
 - "cmaes": the derivative-free baseline, CMA-ES from pycma; the population is simulated at
   once with vmap. One iteration = one generation.
 
-Non-finite values never reach the parameters: Adam skips the update, LM keeps its last accepted
-point when the new one is non-finite, CMA-ES ranks non-finite candidates last.
+Non-finite values never reach the parameters: Adam skips the update, L-BFGS zeroes non-finite
+gradient entries and, like LM, keeps its last point when the new one is non-finite, CMA-ES ranks
+non-finite candidates last.
 """
 
 from __future__ import annotations
@@ -31,16 +34,19 @@ from twsbr_jax.io import write_atomic
 
 from .problem import Problem
 
-METHODS = ("lm", "adam", "cmaes")
-# The default is the method measured faster to a good validation cost
-# (benchmarks/tuning_vs_cmaes.py, 2-core CPU): CMA-ES reached within 2 % of the best cost in
-# 4.5 s against LM's 17 s on the nominal figure eight, and was the only method to lower the
-# held-out CVaR over 64 robots. LM reaches the lowest nominal cost (and CMA-ES's best in 0.21 of
-# its time) and stays available as --method lm. With 12 box corners among the 64 cvar training
-# robots (--corners 12, benchmarks/results/tuning_vs_cmaes_corners12/) neither method overfits any
-# more, but CMA-ES still leads: held-out CVaR 1.3e-4 after 9.8 s against LM's after 57 s,
-# and 3.0e-5 after 255 s, which LM (20 iterations) does not reach.
-DEFAULT_METHOD = "cmaes"
+METHODS = ("lm", "lbfgs", "adam", "cmaes")
+# The default, per objective, is the method measured fastest to CMA-ES's best held-out cost
+# (benchmarks/tuning_vs_cmaes.py, 2-core CPU; numbers in the README): on the nominal figure eight
+# Levenberg-Marquardt (13.9 s against CMA-ES's 25.4 s, the fastest of the gradient methods); on
+# cvar over 64 robots with 12 box corners Adam with a learning rate of 0.3 (22.9 s against
+# 257 s; L-BFGS and LM stop in local minima above it).
+DEFAULTS = {"nominal": "lm", "mean": "adam", "cvar": "adam"}
+
+
+def default_method(objective: str) -> str:
+    return DEFAULTS[objective]
+
+
 CHECKPOINT = "checkpoint.pkl"
 _BAD = 1e10  # loss given to a non-finite candidate / point
 
@@ -122,42 +128,32 @@ class LM:
         return {"y": jnp.asarray(d["y"], self.pr.dtype), "state": eqx.combine(dyn, static), "k": d["k"]}
 
 
-class Adam:
-    name = "adam"
+class _Optax:
+    """A jitted optax update on z (Adam, L-BFGS): shared init, warm-up and checkpoint format."""
 
-    def __init__(self, problem: Problem, iterations: int, lr: float = 0.05, clip: float = 1.0):
-        import optax
+    name = ""
 
-        self.pr = problem
-        sched = optax.cosine_decay_schedule(lr, max(iterations, 1), alpha=0.05)
-        self.opt = optax.apply_if_finite(
-            optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched)), max_consecutive_errors=1_000_000
-        )
-        opt, vg = self.opt, problem.loss_value_and_grad
-
-        def step(z, state):
-            logv, g = vg(z)
-            upd, state = opt.update(g, state, z)
-            return optax.apply_updates(z, upd), state, jnp.exp(logv), jnp.linalg.norm(g)
-
-        self._step = problem.cache.setdefault(("adam", iterations, lr, clip), jax.jit(step))
+    def __init__(self, problem: Problem, opt, key):
+        self.pr, self.opt = problem, opt
+        self._step = problem.cache.setdefault(key, jax.jit(self.update))
 
     def init(self, z0):
         z = jnp.asarray(z0, self.pr.dtype)
-        return {"z": z, "state": self.opt.init(z)}
+        return {"z": z, "state": _strong(self.opt.init(z))}
 
     def warmup(self, st):
         jax.block_until_ready(self._step(st["z"], st["state"]))
 
     def step(self, st):
         z0 = st["z"]
-        z, state, v, gn = self._step(z0, st["state"])
+        z, state, v, gn, evals = self._step(z0, st["state"])
         jax.block_until_ready(z)
-        if not _finite(z):
-            z = z0
+        if not _finite(z):  # never let a non-finite point through; restart the optimiser's memory
+            z, state = z0, _strong(self.opt.init(z0))
         # the loss and gradient are those at the point before the update
-        return {"z": z, "state": state}, dict(z=np.asarray(z0), loss=float(v), grad_norm=float(gn), done=False,
-                                               evals=self.pr.n_train, z_next=np.asarray(z))
+        return {"z": z, "state": _strong(state)}, dict(
+            z=np.asarray(z0), loss=float(v), grad_norm=float(gn), done=False,
+            evals=self.pr.n_train * int(evals), z_next=np.asarray(z))
 
     def dump(self, st):
         return {"z": np.asarray(st["z"]), "leaves": [np.asarray(v) for v in jax.tree.leaves(st["state"])]}
@@ -166,7 +162,59 @@ class Adam:
         st = self.init(d["z"])
         treedef = jax.tree.structure(st["state"])
         return {"z": jnp.asarray(d["z"], self.pr.dtype),
-                "state": jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]])}
+                "state": _strong(jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]]))}
+
+
+def _strong(tree):
+    """Every leaf a committed, strongly typed array: optax states start with Python scalars
+    (weakly typed), and a jitted step fed its own output would otherwise compile twice."""
+    return jax.tree.map(lambda v: jnp.asarray(v, jnp.result_type(v)), tree)
+
+
+class Adam(_Optax):
+    name = "adam"
+
+    def __init__(self, problem: Problem, iterations: int, lr: float = 0.3, clip: float = 1.0):
+        import optax
+
+        sched = optax.cosine_decay_schedule(lr, max(iterations, 1), alpha=0.05)
+        opt = optax.apply_if_finite(
+            optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched)), max_consecutive_errors=1_000_000
+        )
+        self._vg = problem.loss_value_and_grad
+        super().__init__(problem, opt, ("adam", iterations, lr, clip))
+
+    def update(self, z, state):
+        import optax
+
+        logv, g = self._vg(z)
+        upd, state = self.opt.update(g, state, z)
+        return optax.apply_updates(z, upd), state, jnp.exp(logv), jnp.linalg.norm(g), 1
+
+
+class LBFGS(_Optax):
+    """optax L-BFGS on log(objective) with its zoom line search (strong Wolfe conditions);
+    gradients by reverse mode. One iteration = one accepted step = 1 + line-search gradients."""
+
+    name = "lbfgs"
+
+    def __init__(self, problem: Problem, memory: int = 10, linesearch_steps: int = 10):
+        import optax
+
+        opt = optax.lbfgs(memory_size=memory,
+                          linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps))
+        self._f = problem.log_objective
+        self._vg = optax.value_and_grad_from_state(self._f)
+        super().__init__(problem, opt, ("lbfgs", memory, linesearch_steps))
+
+    def update(self, z, state):
+        import optax
+
+        logv, g = self._vg(z, state=state)  # reuses the line search's last evaluation
+        g = jnp.where(jnp.isfinite(g), g, 0.0)
+        upd, state = self.opt.update(g, state, z, value=logv, grad=g, value_fn=self._f)
+        evals = 1 + optax.tree_utils.tree_get(state, "num_linesearch_steps")
+        return optax.apply_updates(z, upd), state, jnp.exp(logv), jnp.linalg.norm(g), evals
 
 
 class CMAES:
@@ -211,6 +259,8 @@ def make_method(name: str, problem: Problem, iterations: int, seed: int = 0, **k
         return LM(problem, **{k: v for k, v in kw.items() if k in ("rtol", "atol", "high_cutoff", "high_constant")})
     if name == "adam":
         return Adam(problem, iterations, **{k: v for k, v in kw.items() if k in ("lr", "clip")})
+    if name == "lbfgs":
+        return LBFGS(problem, **{k: v for k, v in kw.items() if k in ("memory", "linesearch_steps")})
     if name == "cmaes":
         return CMAES(problem, seed=seed, **{k: v for k, v in kw.items() if k in ("popsize", "sigma0")})
     raise ValueError(f"unknown method {name!r}; choose one of {list(METHODS)}")
@@ -228,7 +278,7 @@ class Result(dict):
 
 def tune(
     problem: Problem,
-    method: str = DEFAULT_METHOD,
+    method: str | None = None,
     iterations: int = 50,
     *,
     seed: int = 0,
@@ -256,6 +306,7 @@ def tune(
     """
     from tqdm.auto import tqdm
 
+    method = default_method(problem.spec.objective) if method is None else method
     m = make_method(method, problem, iterations, seed=seed, **(method_kwargs or {}))
     z0 = problem.z0() if z0 is None else np.asarray(z0, float)
     ckpt = Path(out_dir) / CHECKPOINT if out_dir is not None else None

@@ -164,7 +164,7 @@ class Problem:
 
         self.loss_value = jax.jit(self.train_value)
         self.loss_population = jax.jit(jax.vmap(self.train_value))
-        self.loss_value_and_grad = jax.jit(jax.value_and_grad(lambda z: jnp.log(self.train_value(z, self.cfg_grad))))
+        self.loss_value_and_grad = jax.jit(jax.value_and_grad(self.log_objective))
         self.residuals = materialized_jacfwd(lambda z: self.residual_scale * self.train_residuals(z))
         self._residual_scale = None
         self.cache = {}  # compiled method steps, shared by runs on this problem (resume, benchmarks)
@@ -206,6 +206,11 @@ class Problem:
         losses, _ = self._robot_losses(z, self.train_plants, cfg)
         return self._objective(losses, exact=False)
 
+    def log_objective(self, z):
+        """log(train_value) on the rollout the gradients differentiate (per-step checkpointing):
+        scale-free, what the first-order and quasi-Newton methods minimise."""
+        return jnp.log(self.train_value(z, self.cfg_grad))
+
     def train_residuals(self, z):
         """Residual vector rho of the training objective, sum(rho^2) ~= train_value(z)."""
         s = self.spec
@@ -225,7 +230,7 @@ class Problem:
         lhat = jnp.sum(r**2, axis=1) + 1e-30
         t, excess = cvar_terms(lhat, s.cvar_level, s.cvar_kappa)
         w = excess / ((1.0 - s.cvar_level) * n * lhat)
-        return jnp.concatenate([jnp.sqrt(t)[None], jnp.ravel(jnp.sqrt(w)[:, None] * r)])
+        return jnp.concatenate([jnp.sqrt(jnp.maximum(t, 0.0))[None], jnp.ravel(jnp.sqrt(w)[:, None] * r)])
 
     def val_value(self, z):
         """Validation cost: the objective on the held-out batch (exact CVaR for `cvar`); for
