@@ -170,8 +170,8 @@ def _reference_rows(cfg: RolloutConfig, nominal: Params, reference, k0, n: int, 
     Why: the reference is a function of time, usually shared by the whole batch (unbatched under
     vmap), so evaluated inside the step it is some fifty scalar kernels per step that each cost
     a launch (half of all kernels of a 64-robot step). As a table it costs a few vector kernels
-    per block and the loop reads one row per step, as the numba baseline does. Same formulas,
-    same values.
+    per block and the loop reads one row per step, as the numba baseline does. Same formulas
+    (vector and scalar sine may differ in the last bit).
     """
     tc = cfg.control_period
 
