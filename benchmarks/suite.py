@@ -309,18 +309,14 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
     # the same ratio at other batch sizes (per-step checkpointing, the longest timed horizon):
     # XLA:CPU launches one kernel per fusion, so small batches pay more per robot in the
     # backward pass, whose step has about three times the kernels of a forward step
-    res["grad_over_forward_vs_batch"] = {}
+    n = max(timed)
+    keys = ("ratio", "checkpoint", "horizon_steps", "forward_s", "value_and_grad_s")
+    vs_batch = {str(gbatch): {k: g[k] for k in keys} for g in grad["per_step"] if g["horizon_steps"] == n and "ratio" in g}
     for b in sz.get("other_gbatches", []):
-        n = max(timed)
         g = grad_point(b, n, 1, reps, forward=forward_loss(b, n))
-        res["grad_over_forward_vs_batch"][str(b)] = {"ratio": g["ratio"], "checkpoint": 1, "horizon_steps": n,
-                                                       "forward_s": g["forward_s"], "value_and_grad_s": g["value_and_grad_s"]}
+        vs_batch[str(b)] = {k: g[k] for k in keys}
         _log(f"grad batch {b}, horizon {n}, checkpoint 1: value_and_grad / forward {g['ratio']:.2f}")
-    ps = [g for g in grad["per_step"] if g["horizon_steps"] == max(timed) and "ratio" in g]
-    if ps:
-        res["grad_over_forward_vs_batch"][str(gbatch)] = {"ratio": ps[0]["ratio"], "checkpoint": 1,
-                                                           "horizon_steps": max(timed), "forward_s": ps[0]["forward_s"],
-                                                           "value_and_grad_s": ps[0]["value_and_grad_s"]}
+    res["grad_over_forward_vs_batch"] = vs_batch
 
     # compile time of each public entry point (the batched forward and the gradient were
     # compiled above: their measured compile times are reused)

@@ -109,11 +109,12 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
     out = {}
     sets = {"nominal (LM)": (spec_nom, z_nom), "default": (spec_nom, None)}
     sets.update({f"cvar ({LABELS[m].split(',')[0]})": (spec_cvar, z) for m, z in z_cvar.items()})
+    gmaps = {}  # the gain map of each spec (building a Problem samples and jits its batches)
     for label, (spec, z) in sets.items():
         if z is None:
             gains = g0
         else:
-            gains = Problem(spec).gmap.gains(z)
+            gains = gmaps.setdefault(spec, Problem(spec).gmap).gains(z)
         zz = pr.gmap.encode(gains)
         ev = pr.evaluate(zz)
         ok = ev.status == 0

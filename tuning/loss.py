@@ -35,6 +35,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from twsbr_jax.rollout import safe_sqrt
+
 
 @dataclasses.dataclass(frozen=True)
 class LossWeights:
@@ -66,12 +68,6 @@ def robot_loss(metrics, steps: int, duration: float, w: LossWeights):
     )
 
 
-def _safe_sqrt(x, floor=1e-30):
-    """sqrt whose derivative stays finite at 0 (double where: the zero branch has gradient 0)."""
-    ok = x > floor
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
-
-
 def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: float, torque_limit, w: LossWeights):
     """The residual vector r of one robot, sum(r^2) ~= L (for Gauss-Newton / LM).
 
@@ -97,7 +93,7 @@ def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: f
     lim = jnp.where(finite_limit, torque_limit, 0.0)
     for ui in u[:2]:
         parts.append(sc(w.torque_excess) * jnp.where(finite_limit, jnp.maximum(jnp.abs(ui) - lim, 0.0), 0.0))
-    tv = _safe_sqrt(w.chattering * metrics.torque_variation / duration)
+    tv = safe_sqrt(w.chattering * metrics.torque_variation / duration, floor=1e-30)
     return jnp.concatenate([jnp.ravel(p) for p in parts] + [jnp.reshape(tv, (1,))])
 
 

@@ -68,13 +68,7 @@ class GainMap:
 
     def decode(self, z) -> tw.Gains:
         """Gains (traced leaves) from z (shape (size,)); works under jit/vmap/jacfwd."""
-        return self.decode_box(Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX))
-
-    def decode_box(self, z) -> tw.Gains:
-        """Gains from the box coordinates u = Z_MAX tanh(z / Z_MAX) in [-Z_MAX, Z_MAX] (what a
-        bound-constrained method works in: the box's edges are reached exactly, where the
-        gradient in z vanishes)."""
-        z = jnp.asarray(z)
+        z = Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX)
         dt = z.dtype
         it = iter(range(self.size))
         lam_t = self.lam0[0] * jnp.exp(z[next(it)])

@@ -81,7 +81,6 @@ MAX_OVERRIDES = 16
 NOMINAL = -1
 
 
-
 def init_distributed(coordinator: str, num_processes: int, process_id: int) -> None:
     """Join a multi-process run (call before anything else touches JAX).
 

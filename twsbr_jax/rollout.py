@@ -394,14 +394,14 @@ def _block_size(steps: int) -> int:
     return REF_BLOCK
 
 
-def safe_sqrt(x):
-    """sqrt whose gradient at 0 is 0 instead of inf.
+def safe_sqrt(x, floor=0.0):
+    """sqrt whose gradient at 0 is 0 instead of inf (values at or below `floor` give 0).
 
     A robot that starts on its reference has exactly zero position error, where sqrt's derivative
     is infinite: times a zero cotangent that gives NaN gradients (seen on float32 figure-eight
     sensitivities). The double `where` keeps both the value and the gradient finite.
     """
-    pos = x > 0
+    pos = x > floor
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
