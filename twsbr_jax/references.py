@@ -12,6 +12,7 @@ the class picks the formula.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -19,13 +20,24 @@ import jax.numpy as jnp
 
 
 def time_derivatives(f, t, order: int):
-    """[f(t), f'(t), ..., f^(order)(t)] for a scalar t, by nested forward mode."""
-    out = [f(t)]
-    g = f
+    """[f(t), f'(t), ..., f^(order)(t)] for a scalar t, by nested forward mode.
+
+    One nested evaluation gives them all (each level's primal outputs are the lower orders): the
+    program holds 2^order copies of f, not the 2^(order+1) - 1 of evaluating each order apart
+    (the lean feed-forward, a Newton solve inside, is most of a rollout step's program).
+    """
+
+    def lift(g):
+        def derivs(tt):
+            lower, tangent = jax.jvp(g, (tt,), (jnp.ones_like(tt),))
+            return (*lower, tangent[-1])
+
+        return derivs
+
+    g = lambda tt: (f(tt),)
     for _ in range(order):
-        g = (lambda h: (lambda tt: jax.jvp(h, (tt,), (jnp.ones_like(tt),))[1]))(g)
-        out.append(g(t))
-    return out
+        g = lift(g)
+    return list(g(t))
 
 
 def min_jerk(tau):
@@ -139,29 +151,49 @@ def flat_derivatives(ref, t, order: int = 2):
     return [d[0] for d in derivs], [d[1] for d in derivs]
 
 
+def _lean_residual(p, a, accel, omega):
+    """(rho r m22 + M l cos a) accel + rho r h2 + h3 at alpha_dot = 0: zero at the lean angle."""
+    M, l, g, r = p.body_mass, p.com_height, p.gravity, p.wheel_radius
+    rho = 1.0 if p.body_reaction else 0.0
+    m22 = M + 2 * p.wheel_mass + 2 * p.wheel_inertia_axle / r**2
+    J = p.body_inertia_roll - p.body_inertia_yaw + M * l**2
+    w2 = omega**2
+    sa, ca = jnp.sin(a), jnp.cos(a)
+    return (rho * r * m22 + M * l * ca) * accel - rho * r * M * l * sa * w2 - sa * (M * g * l + w2 * J * ca)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3,))
 def lean_angle(p, accel, omega, iterations: int = 3):
     """Quasi-static lean alpha_d that lets an underactuated robot accelerate at `accel` [m/s^2]
     while turning at `omega` [rad/s] (CONTROL.md, lean feed-forward).
 
     Solves (rho r m22 + M l cos a) accel + rho r h2 + h3 = 0 with alpha_dot = 0 (rho = 1 when
-    the motors react on the body, else 0) by Newton's method from the small-angle solution.
-    Differentiable; a fixed number of iterations keeps it a static program.
+    the motors react on the body, else 0) by Newton's method from the small-angle solution; a
+    fixed number of iterations keeps it a static program.
+
+    Derivatives (any order, any argument) by the implicit function theorem at the solution,
+    da = -dF / F_a, rather than through the Newton iterations: exact for the solved equation
+    and a much smaller program under the nested jvp of the feed-forward's alpha_dot and
+    alpha_ddot (the rollout computes those for every control step).
     """
     M, l, g, r = p.body_mass, p.com_height, p.gravity, p.wheel_radius
     rho = 1.0 if p.body_reaction else 0.0
     m22 = M + 2 * p.wheel_mass + 2 * p.wheel_inertia_axle / r**2
     J = p.body_inertia_roll - p.body_inertia_yaw + M * l**2
     w2 = omega**2
-
-    def f(a):
-        sa, ca = jnp.sin(a), jnp.cos(a)
-        return (rho * r * m22 + M * l * ca) * accel - rho * r * M * l * sa * w2 - sa * (M * g * l + w2 * J * ca)
-
-    def df(a):
-        sa, ca = jnp.sin(a), jnp.cos(a)
-        return -M * l * sa * accel - rho * r * M * l * ca * w2 - ca * (M * g * l) - w2 * J * (ca**2 - sa**2)
-
+    f = lambda a: _lean_residual(p, a, accel, omega)
     a = (rho * r * m22 + M * l) * accel / (M * g * l + rho * r * M * l * w2 + w2 * J)
     for _ in range(iterations):
-        a = a - f(a) / df(a)
+        fa, dfa = jax.jvp(f, (a,), (jnp.ones_like(a),))
+        a = a - fa / dfa
     return a
+
+
+@lean_angle.defjvp
+def _lean_angle_jvp(iterations, primals, tangents):
+    p, accel, omega = primals
+    dp, daccel, domega = tangents
+    a = lean_angle(p, accel, omega, iterations)
+    f_a = jax.jvp(lambda aa: _lean_residual(p, aa, accel, omega), (a,), (jnp.ones_like(a),))[1]
+    _, df = jax.jvp(lambda pp, ac, om: _lean_residual(pp, a, ac, om), (p, accel, omega), (dp, daccel, domega))
+    return a, -df / f_a

@@ -110,9 +110,9 @@ class Metrics(NamedTuple):
     alive_steps: Any
 
     @classmethod
-    def zeros(cls, dtype):
-        z = jnp.zeros((), dtype)
-        return cls(*([z] * len(cls._fields)))
+    def zeros(cls, zero):
+        """Every metric starts at `zero` (a scalar, or a batched zero under vmap)."""
+        return cls(*([zero] * len(cls._fields)))
 
 
 class Carry(NamedTuple):
@@ -186,6 +186,12 @@ def _reference_rows(cfg: RolloutConfig, nominal: Params, reference, k0, n: int, 
         return RefRow(sample, theta_next, inc)
 
     return jax.vmap(row)(k0 + jnp.arange(n, dtype=jnp.int32))
+
+
+# A nested jit: the reference (nested jvp of the lean feed-forward, the largest part of a step's
+# program) is then one call in the loop body, whose inner program the scan's batching and
+# differentiation passes look up in their caches instead of re-tracing it on every pass.
+_reference_rows_call = jax.jit(_reference_rows, static_argnums=(0, 4, 5))
 
 
 def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u, consts=None, materialize=None):
@@ -325,8 +331,11 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
             )
         return new, rec
 
-    zero = jnp.zeros((), dtype)
-    x0 = State(*(jnp.asarray(v, dtype) for v in x0))
+    # The carry starts batched like the plant (per_robot is a batched zero under vmap): the
+    # scans' batching rules then settle which carries are batched in one pass instead of
+    # re-batching the whole step once more (and the inner scan twice more).
+    zero = per_robot.astype(dtype)
+    x0 = State(*(jnp.asarray(v, dtype) + zero for v in x0))
     px, py = reference.start()
     carry0 = Carry(
         x=x0,
@@ -335,11 +344,11 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         u_prev=(zero, zero, zero),
         status=jnp.where(valid, OK, INVALID).astype(jnp.int32),
         k=jnp.zeros((), jnp.int32),
-        metrics=Metrics.zeros(dtype),
+        metrics=Metrics.zeros(zero),
     )
     def steps_from(step, carry, n):
         """n control steps from `carry`, their reference rows computed first."""
-        rows = _reference_rows(cfg, cp.nominal, reference, carry.k, n, dtype)
+        rows = _reference_rows_call(cfg, cp.nominal, reference, carry.k, n, dtype)
         return jax.lax.scan(step, carry, rows)
 
     if cfg.save_every:
