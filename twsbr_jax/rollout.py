@@ -352,12 +352,21 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         return jax.lax.scan(step, carry, rows)
 
     if cfg.save_every:
+        se, n_rec = cfg.save_every, cfg.steps // cfg.save_every
+        # Records sharing one reference table: a table per record would be some thirty kernels
+        # every save_every steps (a third of a step's kernels at save_every = 10).
+        per = max(d for d in range(1, max(REF_BLOCK // se, 1) + 1) if n_rec % d == 0)
 
-        def block(carry, _):
-            carry, recs = steps_from(control_step, carry, cfg.save_every)
+        def record(carry, rows):
+            carry, recs = jax.lax.scan(control_step, carry, rows)
             return carry, jax.tree.map(lambda a: a[-1], recs)
 
-        return jax.lax.scan(block, carry0, None, length=cfg.steps // cfg.save_every)
+        def block(carry, _):
+            rows = _reference_rows_call(cfg, cp.nominal, reference, carry.k, per * se, dtype)
+            return jax.lax.scan(record, carry, jax.tree.map(lambda a: a.reshape((per, se) + a.shape[1:]), rows))
+
+        final, recs = jax.lax.scan(block, carry0, None, length=n_rec // per)
+        return final, jax.tree.map(lambda a: a.reshape((n_rec,) + a.shape[2:]), recs)
     return _segmented_scan(steps_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
 
 
