@@ -155,6 +155,29 @@ def test_lean_angle_balances_the_unactuated_combination():
     assert alpha > 0  # accelerating forward means leaning forward
 
 
+def test_lean_angle_derivatives_match_finite_differences():
+    """lean_angle differentiates by the implicit function theorem (custom_jvp): its first and
+    second derivatives in accel and omega, and its derivative in a model parameter, against
+    central differences of the Newton solution itself (float64, conftest)."""
+    p = tw.Params.paper()
+
+    def of(acc, om, mass):
+        return tw.lean_angle(p.replace(body_mass=mass), acc, om)
+
+    x = (jnp.float64(0.4), jnp.float64(0.3), jnp.float64(p.body_mass))
+    h = 1e-5
+    for i in range(3):
+        up, dn = list(x), list(x)
+        up[i], dn[i] = x[i] + h, x[i] - h
+        fd = (of(*up) - of(*dn)) / (2 * h)
+        # central differences: truncation ~ h^2 |f'''| ~ 1e-10, rounding ~ 1e-16 / h = 1e-11
+        np.testing.assert_allclose(float(jax.grad(of, i)(*x)), float(fd), rtol=1e-7, atol=1e-10)
+    h = 1e-4
+    fd2 = (of(x[0] + h, x[1], x[2]) - 2 * of(*x) + of(x[0] - h, x[1], x[2])) / h**2
+    # second differences: truncation ~ h^2, rounding ~ 1e-16 / h^2 = 1e-8
+    np.testing.assert_allclose(float(jax.grad(jax.grad(of, 0), 0)(*x)), float(fd2), rtol=1e-5, atol=1e-7)
+
+
 def test_infeasible_tilt_reference_is_rejected_in_underactuated_mode():
     p = tw.Params.paper()
     ref = tw.SetPoint(heading=3.14, distance=1.0, tilt=1.57)

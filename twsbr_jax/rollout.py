@@ -331,25 +331,26 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
             )
         return new, rec
 
-    # The carry starts batched like the plant (per_robot is a batched zero under vmap): the
-    # scans' batching rules then settle which carries are batched in one pass instead of
-    # re-batching the whole step once more (and the inner scan twice more).
+    # The carry starts as it will be after one step, so that the scans' batching and
+    # differentiation rules settle in one pass over the step instead of re-processing it (the
+    # inner scan up to three times): batched like the plant (per_robot is a batched zero under
+    # vmap), and, for what depends on the gains, with their (zero) tangent.
     zero = per_robot.astype(dtype)
-    x0 = State(*(jnp.asarray(v, dtype) + zero for v in x0))
+    zero_g = zero + 0 * sum(jax.tree.leaves(cp.gains)).astype(dtype)
+    x0 = State(*(jnp.asarray(v, dtype) + zero_g for v in x0))
     px, py = reference.start()
     carry0 = Carry(
         x=x0,
         ref_int=(zero, zero + px, zero + py),
-        integral=(zero, zero, zero),
-        u_prev=(zero, zero, zero),
+        integral=(zero_g, zero_g, zero_g),
+        u_prev=(zero_g, zero_g, zero_g),
         status=jnp.where(valid, OK, INVALID).astype(jnp.int32),
         k=jnp.zeros((), jnp.int32),
-        metrics=Metrics.zeros(zero),
+        metrics=Metrics.zeros(zero_g)._replace(alive_steps=zero),  # a count: no gain tangent
     )
-    def steps_from(step, carry, n):
-        """n control steps from `carry`, their reference rows computed first."""
-        rows = _reference_rows_call(cfg, cp.nominal, reference, carry.k, n, dtype)
-        return jax.lax.scan(step, carry, rows)
+    def rows_from(k0, n):
+        """The reference rows of control steps k0 .. k0 + n - 1."""
+        return _reference_rows_call(cfg, cp.nominal, reference, k0, n, dtype)
 
     if cfg.save_every:
         se, n_rec = cfg.save_every, cfg.steps // cfg.save_every
@@ -362,34 +363,41 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
             return carry, jax.tree.map(lambda a: a[-1], recs)
 
         def block(carry, _):
-            rows = _reference_rows_call(cfg, cp.nominal, reference, carry.k, per * se, dtype)
+            rows = rows_from(carry.k, per * se)
             return jax.lax.scan(record, carry, jax.tree.map(lambda a: a.reshape((per, se) + a.shape[1:]), rows))
 
         final, recs = jax.lax.scan(block, carry0, None, length=n_rec // per)
         return final, jax.tree.map(lambda a: a.reshape((n_rec,) + a.shape[2:]), recs)
-    return _segmented_scan(steps_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
+    return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
 
 
-def _segmented_scan(steps_from, step, carry, steps: int, checkpoint: int):
+def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int):
     """`steps` applications of `step`, in segments that share one reference table.
 
     checkpoint 0: segments of REF_BLOCK steps (or fewer: a divisor of `steps` when there is a
     good one, so that no remainder segment is compiled as a second copy of the step).
     checkpoint >= 1: every step is rematerialized under `jax.checkpoint` (reverse mode keeps a
     step's carry, not its hundreds of intermediates); checkpoint k > 1 also makes each segment of
-    k steps a `jax.checkpoint`, whose boundary carries alone are kept across the horizon.
-    Same forward values in every case.
+    k steps a `jax.checkpoint`, whose boundary carries alone are kept across the horizon (its
+    reference table is computed outside that checkpoint: kept, not recomputed, in the backward
+    pass). Same forward values in every case.
     """
     if checkpoint:
         # prevent_cse=False is safe inside a scan (JAX docs) and lets XLA share work across steps.
         step = jax.checkpoint(step, prevent_cse=False)
     segment = checkpoint if checkpoint > 1 else _block_size(steps)
 
+    def steps_over(c, rows):
+        return jax.lax.scan(step, c, rows)[0]
+
+    if checkpoint > 1:
+        steps_over = jax.checkpoint(steps_over)
+
     def run(n):
         def seg(c, _):
-            return steps_from(step, c, n)[0], None
+            return steps_over(c, rows_from(c.k, n)), None
 
-        return jax.checkpoint(seg) if checkpoint > 1 else seg
+        return seg
 
     n_seg, rest = divmod(steps, segment)
     if n_seg == 1 and not rest:
