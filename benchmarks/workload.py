@@ -34,15 +34,14 @@ class Work(NamedTuple):
     disturbance: object
 
 
-def make_work(batch: int, steps: int, seed: int = 0, checkpoint: int = 0) -> Work:
+def make_work(batch: int, steps: int, seed: int = 0, checkpoint: int = 1) -> Work:
     p = tw.Params.paper(motor_friction=FRICTION, torque_limit=TORQUE_LIMIT)
     ccfg, cp = tw.make_controller(p)
     rng = np.random.default_rng(seed)
     leaves = {n: float(getattr(p, n)) * (1 + 0.1 * rng.uniform(-1, 1, batch)) for n in tw.field_names()}
     leaves["torque_limit"] = np.full(batch, TORQUE_LIMIT)
     plants = tw.unchecked(**leaves, body_reaction=True)
-    extra = {"checkpoint": checkpoint} if checkpoint else {}
-    cfg = RolloutConfig(steps=steps, dt=DT, controller=ccfg, **extra)
+    cfg = RolloutConfig(steps=steps, dt=DT, controller=ccfg, checkpoint=checkpoint)
     return Work(cfg, plants, cp, tw.Figure8(amplitude=1.0, period=20.0), NAMED["sine"])
 
 

@@ -6,7 +6,7 @@ plant batch (and over a population of gain vectors for the derivative-free basel
 
 Derivatives: the residual Jacobian of Levenberg-Marquardt is forward mode (11 tangents pushed
 through the scan, no stored trajectory); the gradient of the scalar objective (Adam) is reverse
-mode over a rollout with per-step checkpointing (RolloutConfig.checkpoint=1): one carry per step
+mode over a rollout with per-step checkpointing (RolloutConfig's default checkpoint=1): one carry per step
 is kept and each step is recomputed in the backward pass. Measured on the cvar problem of
 benchmarks/tuning_vs_cmaes.py (64 robots, 10 000 steps, float32, 2-core CPU): forward 0.10 s,
 forward-mode gradient 1.41 s, reverse mode 1.04 s without checkpointing and 0.62 s with it.
@@ -142,7 +142,6 @@ class Problem:
         disturbance = tw.Disturbance() if disturbance is None else disturbance
         noise = bool(getattr(disturbance, "has_noise", False))
         self.cfg = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, sensor_noise=noise)
-        self.cfg_grad = dataclasses.replace(self.cfg, checkpoint=1)  # same values; reverse mode recomputes each step
         self.cfg_rec = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, save_every=se, sensor_noise=noise)
         self.cp, self.ref_c, self.dist = cast_floats((cp, self.reference, disturbance), self.dtype)
         self.x0 = initial_state(ccfg, self.cp.nominal, self.ref_c, self.alpha0, self.dtype)
@@ -207,9 +206,9 @@ class Problem:
         return self._objective(losses, exact=False)
 
     def log_objective(self, z):
-        """log(train_value) on the rollout the gradients differentiate (per-step checkpointing):
-        scale-free, what the first-order and quasi-Newton methods minimise."""
-        return jnp.log(self.train_value(z, self.cfg_grad))
+        """log(train_value): scale-free, what the first-order and quasi-Newton methods minimise
+        (reverse mode through the rollout's default per-step checkpointing)."""
+        return jnp.log(self.train_value(z))
 
     def train_residuals(self, z):
         """Residual vector rho of the training objective, sum(rho^2) ~= train_value(z)."""

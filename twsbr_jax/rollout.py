@@ -49,14 +49,16 @@ class RolloutConfig:
     beyond which the robot has fallen (1.0 rad, about 57 degrees: past it no TWSBR recovers with
     bounded torque, and the frozen state keeps every number finite); settle_time [s]: errors
     "after settle" start here; sensor_noise: generate measurement noise (skipped when False);
-    checkpoint: 0 (default) differentiates the scan as is (reverse mode stores every step's
-    intermediates: fast forward, memory linear in steps and large); 1 rematerializes each step
-    under `jax.checkpoint` (reverse mode keeps one carry per step and recomputes the step: the
-    fastest gradient, memory still linear but small); k > 1 also groups the steps in segments
-    of k under a second `jax.checkpoint`, so only one carry per segment lives across the
-    horizon (memory ~ steps / k + k, sublinear for k ~ sqrt(steps); one more forward pass).
-    Pick k dividing steps (a remainder runs as one more segment, a second compiled copy).
-    Forward results are identical either way. Ignored when save_every > 0.
+    checkpoint (what reverse mode keeps): 1 (default) rematerializes each step under
+    `jax.checkpoint` (one carry per step is kept and the step recomputed: the fastest gradient,
+    memory linear in steps but small); 0 differentiates the scan as is (every step's hundreds
+    of intermediates are stored: 14x the memory and about twice the gradient time, measured);
+    k > 1 also groups the steps in segments of k under a second `jax.checkpoint`, so only one
+    carry per segment lives across the horizon (memory ~ steps / k + k carries plus the
+    unbatched reference table, sublinear for k ~ sqrt(steps); one more forward pass). Pick k
+    dividing steps (a remainder runs as one more segment, a second compiled copy). The forward
+    pass and forward mode compile to the same program whatever the setting (checked on the HLO),
+    so the default costs plain simulations nothing. Ignored when save_every > 0.
     """
 
     steps: int
@@ -68,7 +70,7 @@ class RolloutConfig:
     settle_time: float = 5.0
     controller: ctl.ControllerConfig = ctl.ControllerConfig()
     sensor_noise: bool = False
-    checkpoint: int = 0
+    checkpoint: int = 1
 
     def __post_init__(self):
         if not (isinstance(self.steps, int) and self.steps > 0):
