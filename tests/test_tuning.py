@@ -204,6 +204,27 @@ def test_cvar_objective_and_heldout_batch_are_disjoint():
     np.testing.assert_allclose(float(jnp.sum(r**2)), float(pr.loss_value(z)), rtol=0.05)
 
 
+def test_robots_split_over_devices_give_the_same_objective_gradient_and_residuals():
+    """The robot batch is split over the local devices (padded when uneven: 5 robots on 2
+    devices): value, gradient, residuals and per-robot evaluation equal the one-device run up to
+    float64 summation order."""
+    if jax.local_device_count() < 2:
+        pytest.skip("needs two host devices (twsbr_jax exposes one per core)")
+    spec = ProblemSpec(objective="cvar", samples=5, val_samples=5, dtype="float64", duration=0.5, save_every=5)
+    one, split = Problem(spec, devices=jax.local_devices()[:1]), Problem(spec, devices=jax.local_devices()[:2])
+    assert (one.mesh.size, split.mesh.size) == (1, 2)
+    z = 0.1 * jnp.arange(one.gmap.size, dtype=jnp.float64) / one.gmap.size
+    (v1, g1), (v2, g2) = one.loss_value_and_grad(z), split.loss_value_and_grad(z)
+    assert float(v1) == pytest.approx(float(v2), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(g2), np.asarray(g1), rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(split.train_residuals(z)), np.asarray(one.train_residuals(z)),
+                               rtol=1e-10, atol=1e-14)
+    e1, e2 = one.evaluate(z), split.evaluate(z)
+    assert e2.losses.shape == (5,)
+    np.testing.assert_allclose(e2.losses, e1.losses, rtol=1e-12)
+    np.testing.assert_array_equal(e2.status, e1.status)
+
+
 def test_corner_robots_in_the_training_batch():
     from tuning.sampling import plackett_burman_12
 

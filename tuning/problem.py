@@ -20,6 +20,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 import twsbr_jax as tw
 from twsbr_jax.rollout import cast_floats, initial_state
@@ -108,7 +110,7 @@ class Problem:
 
     def __init__(self, spec: ProblemSpec, g0: tw.Gains | None = None, nominal: tw.Params | None = None,
                  reference=None, duration: float | None = None, plant: tw.Params | None = None,
-                 disturbance: tw.Disturbance | None = None):
+                 disturbance: tw.Disturbance | None = None, devices=None):
         """Args:
             spec: the problem (objective, batch sizes, horizon, controller choices, weights).
             g0: start gains (z = 0); default `Gains.default(nominal)`.
@@ -117,10 +119,13 @@ class Problem:
             plant: the robot simulated by `nominal` and the centre of the sampled batches
                 (default: the nominal robot).
             disturbance: generalized forces / sensor noise on every robot (default: none).
+            devices: where batches of robots are simulated, split evenly (default: every local
+                device; twsbr_jax exposes one per CPU core).
         """
         from twsbr_jax.scenarios import scenario
 
         self.spec = spec
+        self.mesh = Mesh(np.array(jax.local_devices() if devices is None else list(devices)), ("robots",))
         self.dtype = jnp.float64 if spec.dtype == "float64" else jnp.float32
         if self.dtype == jnp.float64 and not jax.config.jax_enable_x64:
             jax.config.update("jax_enable_x64", True)
@@ -186,9 +191,29 @@ class Problem:
         cp = self.cp._replace(gains=cast_floats(self.gmap.decode(z), self.dtype))
         return tw.rollout(cfg, plant, cp, self.ref_c, self.dist, self.x0)
 
+    def _per_robot(self, fn, z, plants):
+        """vmap of fn(z, plant) over the robots of `plants`, split over the problem's devices.
+
+        Why: a robust objective's 64 to 256 robots are independent; on a 2-core CPU (two XLA
+        host devices) the split made value_and_grad of the cvar benchmark problem 1.9x faster
+        and a CMA-ES generation 2.5x (0.46 -> 0.25 s, 0.72 -> 0.29 s, measured). Batches smaller
+        than two robots per device (the nominal robot) stay on one device. A batch that does not
+        divide evenly is padded with copies of its last robot, whose results are dropped.
+        """
+        n, n_dev = int(jax.tree.leaves(plants)[0].shape[0]), self.mesh.size
+        local = lambda z, pl: jax.vmap(lambda p: fn(z, p))(pl)  # noqa: E731
+        if n_dev == 1 or n < 2 * n_dev:
+            return local(z, plants)
+        pad = -n % n_dev
+        if pad:
+            plants = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), plants)
+        out = jax.shard_map(local, mesh=self.mesh, in_specs=(P(), P("robots")), out_specs=P("robots"),
+                            check_vma=False)(z, plants)
+        return jax.tree.map(lambda a: a[:n], out)
+
     def _robot_losses(self, z, plants, cfg=None):
         cfg = self.cfg if cfg is None else cfg
-        final, _ = jax.vmap(lambda p: self._final(z, p, cfg))(plants)
+        final, _ = self._per_robot(lambda z, p: self._final(z, p, cfg), z, plants)
         return robot_loss(final.metrics, self.steps, self.duration, self.spec.weights), final
 
     def _objective(self, losses, exact: bool):
@@ -214,12 +239,12 @@ class Problem:
         """Residual vector rho of the training objective, sum(rho^2) ~= train_value(z)."""
         s = self.spec
 
-        def one(p):
+        def one(z, p):
             final, recs = self._final(z, p, self.cfg_rec)
             return robot_residuals(final.metrics, recs, self.steps, self.duration, self.cfg.fall_angle,
                                    p.torque_limit, s.weights)
 
-        r = jax.vmap(one)(self.train_plants)  # (N, R)
+        r = self._per_robot(one, z, self.train_plants)  # (N, R)
         r = jnp.where(jnp.isfinite(r), r, 1.0)
         n = r.shape[0]
         if s.objective == "nominal":
