@@ -295,6 +295,33 @@ def test_fall_reports_fell_with_a_finite_trajectory():
     np.testing.assert_array_equal(st[fell_at:], np.broadcast_to(st[fell_at], st[fell_at:].shape))  # ...then frozen
 
 
+def test_non_finite_gain_is_reported_and_never_poisons_the_batch():
+    """A robot whose (traced, unvalidated) gain is NaN ends NONFINITE with finite metrics; the
+    other robot of the batch runs exactly as it does alone."""
+    from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout
+
+    p = tw.Params.paper()
+    ccfg, cp = tw.make_controller(p)
+    cfg = RolloutConfig(steps=300, controller=ccfg)
+    ref = tw.Figure8()
+    cp, ref, dist = cast_floats((cp, ref, tw.Disturbance()), jnp.float64)
+    x0 = initial_state(ccfg, cp.nominal, ref, 0.0, jnp.float64)
+    bad = cp.gains.kp[0] * jnp.array([1.0, jnp.nan])
+
+    def run(kp0):
+        g = cp.gains.replace(kp=(kp0, *cp.gains.kp[1:]))  # traced under vmap: not validated
+        return rollout(cfg, p, cp._replace(gains=g), ref, dist, x0)[0]
+
+    both = jax.vmap(run)(bad)
+    alone = run(cp.gains.kp[0])
+    np.testing.assert_array_equal(np.asarray(both.status), [tw.OK, tw.NONFINITE])
+    for name, v in both.metrics._asdict().items():
+        assert np.all(np.isfinite(np.asarray(v))), name
+        # batched and scalar sin/cos may differ in the last bit: 1e-12 relative after 300 steps
+        np.testing.assert_allclose(np.asarray(v)[0], np.asarray(getattr(alone.metrics, name)), rtol=1e-10, atol=0)
+    assert np.all(np.isfinite(np.asarray(both.x.X)))
+
+
 # ----------------------------------------------------------------- validation
 @pytest.mark.parametrize("field", tw.field_names())
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), 0.0, float("inf")])

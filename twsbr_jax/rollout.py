@@ -290,7 +290,7 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         accept = mat(jnp.where(alive & finite, 1.0, 0.0).astype(dtype)) != 0
         x_new = _where_tree(accept, xn, x)
         integral = _where_tree(accept, integral, carry.integral)
-        u = _where_tree(alive, out.u, carry.u_prev)
+        u = _where_tree(accept, out.u, carry.u_prev)  # not the torques of a step that went non-finite
 
         # Metrics at t_{k+1}, against the reference at the same time.
         t1 = t + tc
@@ -336,9 +336,10 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
     # The carry starts as it will be after one step, so that the scans' batching and
     # differentiation rules settle in one pass over the step instead of re-processing it (the
     # inner scan up to three times): batched like the plant (per_robot is a batched zero under
-    # vmap), and, for what depends on the gains, with their (zero) tangent.
+    # vmap), and, for what depends on the gains, with their (zero) tangent: a select rather than
+    # 0 * gain, so that a non-finite gain (a bad sample) cannot make the start itself NaN.
     zero = per_robot.astype(dtype)
-    zero_g = zero + 0 * sum(jax.tree.leaves(cp.gains)).astype(dtype)
+    zero_g = zero + jnp.where(False, sum(jax.tree.leaves(cp.gains)), 0.0).astype(dtype)
     x0 = State(*(jnp.asarray(v, dtype) + zero_g for v in x0))
     px, py = reference.start()
     carry0 = Carry(
