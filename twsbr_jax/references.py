@@ -151,15 +151,26 @@ def flat_derivatives(ref, t, order: int = 2):
     return [d[0] for d in derivs], [d[1] for d in derivs]
 
 
-def _lean_residual(p, a, accel, omega):
-    """(rho r m22 + M l cos a) accel + rho r h2 + h3 at alpha_dot = 0: zero at the lean angle."""
-    M, l, g, r = p.body_mass, p.com_height, p.gravity, p.wheel_radius
+def _lean_coefficients(p):
+    """(M l, rho r m22, rho r M l, M g l, J) of the lean equation (rho = 1 when the motors react
+    on the body, else 0)."""
+    M, l, r = p.body_mass, p.com_height, p.wheel_radius
     rho = 1.0 if p.body_reaction else 0.0
     m22 = M + 2 * p.wheel_mass + 2 * p.wheel_inertia_axle / r**2
-    J = p.body_inertia_roll - p.body_inertia_yaw + M * l**2
+    return M * l, rho * r * m22, rho * r * M * l, M * p.gravity * l, p.body_inertia_roll - p.body_inertia_yaw + M * l**2
+
+
+def _lean_residual(p, a, accel, omega):
+    """(rho r m22 + M l cos a) accel + rho r h2 + h3 at alpha_dot = 0: zero at the lean angle."""
+    ml, rm22, rml, mgl, J = _lean_coefficients(p)
     w2 = omega**2
     sa, ca = jnp.sin(a), jnp.cos(a)
-    return (rho * r * m22 + M * l * ca) * accel - rho * r * M * l * sa * w2 - sa * (M * g * l + w2 * J * ca)
+    return (rm22 + ml * ca) * accel - rml * sa * w2 - sa * (mgl + w2 * J * ca)
+
+
+def _lean_residual_and_slope(p, a, accel, omega):
+    """(F, dF/da) of the lean equation at tilt a."""
+    return jax.jvp(lambda aa: _lean_residual(p, aa, accel, omega), (a,), (jnp.ones_like(a),))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(3,))
@@ -176,15 +187,11 @@ def lean_angle(p, accel, omega, iterations: int = 3):
     and a much smaller program under the nested jvp of the feed-forward's alpha_dot and
     alpha_ddot (the rollout computes those for every control step).
     """
-    M, l, g, r = p.body_mass, p.com_height, p.gravity, p.wheel_radius
-    rho = 1.0 if p.body_reaction else 0.0
-    m22 = M + 2 * p.wheel_mass + 2 * p.wheel_inertia_axle / r**2
-    J = p.body_inertia_roll - p.body_inertia_yaw + M * l**2
+    ml, rm22, rml, mgl, J = _lean_coefficients(p)
     w2 = omega**2
-    f = lambda a: _lean_residual(p, a, accel, omega)
-    a = (rho * r * m22 + M * l) * accel / (M * g * l + rho * r * M * l * w2 + w2 * J)
+    a = (rm22 + ml) * accel / (mgl + rml * w2 + w2 * J)
     for _ in range(iterations):
-        fa, dfa = jax.jvp(f, (a,), (jnp.ones_like(a),))
+        fa, dfa = _lean_residual_and_slope(p, a, accel, omega)
         a = a - fa / dfa
     return a
 
@@ -194,6 +201,6 @@ def _lean_angle_jvp(iterations, primals, tangents):
     p, accel, omega = primals
     dp, daccel, domega = tangents
     a = lean_angle(p, accel, omega, iterations)
-    f_a = jax.jvp(lambda aa: _lean_residual(p, aa, accel, omega), (a,), (jnp.ones_like(a),))[1]
+    _, f_a = _lean_residual_and_slope(p, a, accel, omega)
     _, df = jax.jvp(lambda pp, ac, om: _lean_residual(pp, a, ac, om), (p, accel, omega), (dp, daccel, domega))
     return a, -df / f_a
