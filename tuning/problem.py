@@ -211,9 +211,8 @@ class Problem:
                             check_vma=False)(z, plants)
         return jax.tree.map(lambda a: a[:n], out)
 
-    def _robot_losses(self, z, plants, cfg=None):
-        cfg = self.cfg if cfg is None else cfg
-        final, _ = self._per_robot(lambda z, p: self._final(z, p, cfg), z, plants)
+    def _robot_losses(self, z, plants):
+        final, _ = self._per_robot(lambda z, p: self._final(z, p, self.cfg), z, plants)
         return robot_loss(final.metrics, self.steps, self.duration, self.spec.weights), final
 
     def _objective(self, losses, exact: bool):
@@ -225,9 +224,9 @@ class Problem:
         return cvar_exact(losses, s.cvar_level) if exact else cvar_smooth(losses, s.cvar_level, s.cvar_kappa)
 
     # ------------------------------------------------------------------ what the methods see
-    def train_value(self, z, cfg=None):
+    def train_value(self, z):
         """The training objective (streaming loss, smooth CVaR for `cvar`)."""
-        losses, _ = self._robot_losses(z, self.train_plants, cfg)
+        losses, _ = self._robot_losses(z, self.train_plants)
         return self._objective(losses, exact=False)
 
     def log_objective(self, z):
