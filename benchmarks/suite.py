@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import os
 import platform
-import statistics
 import sys
 import time
 

@@ -32,17 +32,14 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
 from pathlib import Path
 
 import twsbr_jax as tw  # noqa: F401  (sets XLA flags before jax)
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from tuning.optimize import default_method, tune
 from tuning.problem import Problem, ProblemSpec
-from tuning.sampling import sample_plants
 
 
 def _curve(res):
