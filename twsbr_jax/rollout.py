@@ -359,7 +359,7 @@ def rollout(cfg: RolloutConfig, plant: Params, cp: ctl.ControllerParams, referen
         se, n_rec = cfg.save_every, cfg.steps // cfg.save_every
         # Records sharing one reference table: a table per record would be some thirty kernels
         # every save_every steps (a third of a step's kernels at save_every = 10).
-        per = max(d for d in range(1, max(REF_BLOCK // se, 1) + 1) if n_rec % d == 0)
+        per = _largest_divisor(n_rec, max(REF_BLOCK // se, 1))
 
         def record(carry, rows):
             carry, recs = jax.lax.scan(control_step, carry, rows)
@@ -417,10 +417,12 @@ def _block_size(steps: int) -> int:
     `steps` in [REF_BLOCK / 4, REF_BLOCK], else REF_BLOCK (with a remainder segment)."""
     if steps <= REF_BLOCK:
         return steps
-    for d in range(REF_BLOCK, REF_BLOCK // 4 - 1, -1):
-        if steps % d == 0:
-            return d
-    return REF_BLOCK
+    return _largest_divisor(steps, REF_BLOCK, REF_BLOCK // 4) or REF_BLOCK
+
+
+def _largest_divisor(n: int, hi: int, lo: int = 1) -> int | None:
+    """The largest divisor of n in [lo, hi], or None."""
+    return next((d for d in range(hi, lo - 1, -1) if n % d == 0), None)
 
 
 def safe_sqrt(x, floor=0.0):
