@@ -7,10 +7,22 @@ import sys as _sys
 # XLA runs one host device on one core; expose one device per core so that sharded Monte Carlo
 # uses the whole machine without the user knowing the flag. Only possible before jax is imported,
 # and never overrides a user's own setting.
-if "jax" not in _sys.modules and "xla_force_host_platform_device_count" not in _os.environ.get("XLA_FLAGS", ""):
-    _os.environ["XLA_FLAGS"] = (
-        _os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_os.cpu_count() or 1}"
-    ).strip()
+#
+# XLA's CPU runtime launches every fused kernel of a loop body separately (some 0.3 us each, and
+# a closed-loop step is 80 kernels forward, 300 in reverse mode), except for while loops whose
+# bytes accessed fall under `xla_cpu_small_while_loop_byte_threshold` (1 kB by default), which it
+# compiles into one function. Raising the threshold compiles every rollout loop that way: same
+# results up to rounding, measured 1.7x faster forward at 256 robots and 4 to 8x faster for the
+# one-robot forward, Jacobian and gradient that tuning runs (benchmarks/results/bench.md).
+# Again only before jax is imported, and only when the user sets no backend options of their own.
+SMALL_LOOP_BYTES = 1_000_000_000
+if "jax" not in _sys.modules:
+    _flags = _os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in _flags:
+        _flags += f" --xla_force_host_platform_device_count={_os.cpu_count() or 1}"
+    if "xla_backend_extra_options" not in _flags:
+        _flags += f" --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}"
+    _os.environ["XLA_FLAGS"] = _flags.strip()
 
 from .params import Params, PRESETS, field_names, validity_mask, unchecked  # noqa: E402
 from .dynamics import (  # noqa: E402
