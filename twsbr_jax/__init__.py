@@ -11,11 +11,14 @@ import sys as _sys
 # XLA's CPU runtime launches every fused kernel of a loop body separately (some 0.3 us each, and
 # a closed-loop step is 80 kernels forward, 300 in reverse mode), except for while loops whose
 # bytes accessed fall under `xla_cpu_small_while_loop_byte_threshold` (1 kB by default), which it
-# compiles into one function. Raising the threshold compiles every rollout loop that way: same
-# results up to rounding, measured 1.7x faster forward at 256 robots and 4 to 8x faster for the
-# one-robot forward, Jacobian and gradient that tuning runs (benchmarks/results/bench.md).
-# Again only before jax is imported, and only when the user sets no backend options of their own.
-SMALL_LOOP_BYTES = 1_000_000_000
+# compiles into one function. At 20 MB every rollout loop of up to some 500 robots per device is
+# compiled that way (same results up to rounding; measured 1.7x faster forward at 256 robots,
+# 4 to 8x faster one-robot forward, Jacobian and gradient for tuning), while larger batches,
+# where the launches are amortized, and the loops of checkpoint=0, which store every
+# intermediate (at 1 GB their compile took 12 s instead of 5.5 s, for a slower gradient), keep
+# the per-kernel runtime. Again only before jax is imported, and only when the user sets no
+# backend options of their own.
+SMALL_LOOP_BYTES = 20_000_000
 if "jax" not in _sys.modules:
     _flags = _os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in _flags:
