@@ -161,7 +161,7 @@ def test_fall_gives_finite_loss_with_useful_gradient(falling_problem):
     assert lower < float(jnp.exp(logv))
 
 
-@pytest.mark.parametrize("method", ["lm", "lbfgs", "adam"])
+@pytest.mark.parametrize("method", ["lm", "trf", "lbfgs", "adam"])
 def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     pr = falling_problem
     res = tune(pr, method, 6, progress=False, patience=100, method_kwargs={"lr": 0.1})
@@ -189,6 +189,66 @@ def test_resume_continues_where_it_stopped(short_problem, tmp_path, method):
     np.testing.assert_allclose(full["best_z"], resumed["best_z"], rtol=1e-12, atol=1e-15)
     with pytest.raises(ValueError, match="different run"):
         tune(pr, "adam", 4, out_dir=tmp_path / "b", progress=False, resume=True)
+
+
+def test_box_residuals_are_the_residuals_of_the_box_point(short_problem):
+    """The bounded method's residuals (of u) are LM's (of z) at u = Z_MAX tanh(z / Z_MAX), and an
+    edge of the box maps back to a finite z with the same gains."""
+    pr = short_problem
+    z = np.linspace(-4.0, 2.0, pr.gmap.size)
+    u = pr.gmap.box_point(z)
+    r_box, jac_box = pr.box_residuals_and_jacobian(jnp.asarray(u))
+    np.testing.assert_allclose(r_box, pr.residuals(jnp.asarray(z)), rtol=1e-12, atol=1e-15)
+    # chain rule: dr/dz = dr/du * du/dz, du/dz = sech^2(z / Z_MAX)
+    jac_z = jax.jacfwd(pr.residuals)(jnp.asarray(z))
+    np.testing.assert_allclose(jac_box * (1 - np.tanh(z / 3.0) ** 2), jac_z, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(jac_z))))
+    edge = np.where(np.arange(pr.gmap.size) % 2 == 0, 3.0, -3.0)
+    ze = pr.gmap.from_box(edge)
+    assert np.all(np.isfinite(ze))
+    np.testing.assert_allclose(pr.gmap.box_point(ze), edge, rtol=1e-8)
+
+
+def test_trf_resume_restarts_from_the_checkpointed_point(short_problem, tmp_path):
+    """TRF's trust radius lives inside scipy, so a resumed run restarts the solver at the saved
+    point: the history up to the checkpoint is kept as it was and the loss never rises after it
+    (TRF accepts only steps that lower the cost)."""
+    pr = short_problem
+    full = tune(pr, "trf", 2, out_dir=tmp_path / "a", checkpoint_every=2, progress=False, patience=100)
+    resumed = tune(pr, "trf", 4, out_dir=tmp_path / "a", checkpoint_every=2, progress=False, patience=100,
+                   resume=True)
+    h = resumed["history"]
+    assert [r["iteration"] for r in h] == list(range(len(h))) and 3 <= len(h) <= 5
+    for a, b in zip(full["history"], h):
+        np.testing.assert_allclose(a["loss"], b["loss"], rtol=1e-12)
+    assert all(r["loss"] <= h[2]["loss"] * (1 + 1e-12) for r in h[3:])
+
+
+def test_solver_thread_steps_stops_and_surfaces_errors():
+    """The worker thread that lets scipy own its loop: one iteration per next(), close() ends a
+    solve that is still running, and an exception in the solver reaches the caller."""
+    from tuning.optimize import _SolverThread
+
+    seen = []
+
+    def solve(callback):
+        for k in range(100):
+            seen.append(k)
+            callback(k)
+        return "finished"
+
+    th = _SolverThread(solve)
+    assert th.next() == ("iteration", 0) and th.next() == ("iteration", 1)
+    th.close()  # the solver raises StopIteration in its callback and the thread ends
+    assert not th._thread.is_alive() and seen == [0, 1]
+
+    short = _SolverThread(lambda cb: (cb(0), "finished")[1])
+    assert short.next() == ("iteration", 0) and short.next() == ("done", "finished")
+
+    def broken(callback):
+        raise FloatingPointError("bad residual")
+
+    with pytest.raises(FloatingPointError, match="bad residual"):
+        _SolverThread(broken).next()
 
 
 def test_cvar_objective_and_heldout_batch_are_disjoint():

@@ -58,7 +58,8 @@ def add_arguments(p) -> None:
     p.add_argument("--iterations", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", choices=METHODS, default=None,
-                   help="lm: Levenberg-Marquardt (forward-mode Jacobian), lbfgs (optax L-BFGS) and adam "
+                   help="trf: bounded trust-region least squares (scipy, the gain box as bounds) and lm: "
+                        "Levenberg-Marquardt (both with a forward-mode Jacobian), lbfgs (optax L-BFGS) and adam "
                         "(reverse-mode gradients), cmaes (CMA-ES, population by vmap); default by objective, "
                         f"the fastest measured to the best held-out cost: {DEFAULTS}")
     p.add_argument("--lr", type=float, default=0.3,
@@ -66,7 +67,7 @@ def add_arguments(p) -> None:
     p.add_argument("--popsize", type=positive_int, default=12, help="CMA-ES population")
     p.add_argument("--patience", type=positive_int, default=15, help="early stop after this many iterations without a better validation cost")
     p.add_argument("--checkpoint-every", type=positive_int, default=5)
-    p.add_argument("--save-every", type=positive_int, default=10, help="LM residuals: one per this many steps")
+    p.add_argument("--save-every", type=positive_int, default=10, help="least-squares residuals (trf, lm): one per this many steps")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--out", default="tune_out")
     p.add_argument("--no-plots", action="store_true")

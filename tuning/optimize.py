@@ -5,6 +5,8 @@ Methods (one `iteration` each):
 - "lm": Levenberg-Marquardt (optimistix) on the residual vector, Jacobian by forward mode
   (`materialized_jacfwd`); one iteration = one optimistix step (one Jacobian), accepted or
   rejected by the trust region.
+- "trf": bounded trust-region least squares (scipy.optimize.least_squares, method "trf") on the
+  same residuals as functions of the box point, the box as bounds; one iteration = one Jacobian.
 - "lbfgs": optax L-BFGS on log(objective) with a zoom line search; reverse-mode gradients.
   One iteration = one accepted step (1 + line-search gradients).
 - "adam": optax Adam on log(objective) (scale-free), with global-norm clipping, a cosine
@@ -14,7 +16,8 @@ Methods (one `iteration` each):
   once with vmap. One iteration = one generation.
 
 Non-finite values never reach the parameters: Adam skips the update, L-BFGS zeroes non-finite
-gradient entries and, like LM, keeps its last point when the new one is non-finite, CMA-ES ranks
+gradient entries and, like LM, keeps its last point when the new one is non-finite, TRF stays
+inside the box and sees non-finite residuals as 1 and Jacobian entries as 0, CMA-ES ranks
 non-finite candidates last.
 """
 
@@ -34,13 +37,13 @@ from twsbr_jax.io import write_atomic
 
 from .problem import Problem
 
-METHODS = ("lm", "lbfgs", "adam", "cmaes")
+METHODS = ("lm", "trf", "lbfgs", "adam", "cmaes")
 # The default, per objective, is the method measured fastest to CMA-ES's best held-out cost
 # (benchmarks/tuning_vs_cmaes.py, 2-core CPU; numbers in the README): on the nominal figure eight
-# Levenberg-Marquardt (13.9 s against CMA-ES's 25.4 s, the fastest of the gradient methods); on
-# cvar over 64 robots with 12 box corners Adam with a learning rate of 0.3 (22.9 s against
-# 257 s; L-BFGS and LM stop in local minima above it).
-DEFAULTS = {"nominal": "lm", "mean": "adam", "cvar": "adam"}
+# the bounded trust region (its optimum has most gains on the box's edge, which TRF steps onto
+# while LM crawls along tanh's slope); on cvar over 64 robots with 12 box corners Adam with a
+# learning rate of 0.3 (L-BFGS and LM stop in local minima above CMA-ES's best).
+DEFAULTS = {"nominal": "trf", "mean": "adam", "cvar": "adam"}
 
 
 def default_method(objective: str) -> str:
@@ -126,6 +129,125 @@ class LM:
         treedef = jax.tree.structure(dyn)
         dyn = jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]])
         return {"y": jnp.asarray(d["y"], self.pr.dtype), "state": eqx.combine(dyn, static), "k": d["k"]}
+
+
+class _SolverThread:
+    """Runs a blocking solver that reports through a per-iteration callback (scipy) in a worker
+    thread, one iteration per `next()`: the driver keeps its own loop (history, validation,
+    checkpoints, early stopping) around a solver that owns its loop."""
+
+    def __init__(self, run: Callable[[Callable], Any]):
+        import queue
+        import threading
+
+        self._go, self._out = queue.Queue(), queue.Queue()
+        self._stop = False
+
+        def callback(intermediate_result):  # scipy passes the OptimizeResult to this name only
+            self._out.put(("iteration", intermediate_result))
+            self._go.get()
+            if self._stop:
+                raise StopIteration  # scipy ends the solve, status -2
+
+        def main():
+            try:
+                self._out.put(("done", run(callback)))
+            except BaseException as e:  # surfaced in the driver's thread by next()
+                self._out.put(("error", e))
+
+        self._thread = threading.Thread(target=main, daemon=True)
+        self._started = False
+
+    def next(self):
+        """("iteration", intermediate result) or ("done", final result)."""
+        if self._started:
+            self._go.put(None)
+        else:
+            self._thread.start()
+            self._started = True
+        kind, val = self._out.get()
+        if kind == "error":
+            raise val
+        return kind, val
+
+    def close(self):
+        if self._started and self._thread.is_alive():
+            self._stop = True
+            self._go.put(None)
+            self._thread.join()
+
+
+class TRF:
+    """Bounded least squares: scipy's trust-region-reflective solver on the residual vector, as a
+    function of the box point u = Z_MAX tanh(z / Z_MAX) with the box [-Z_MAX, Z_MAX] as bounds;
+    Jacobian by forward mode. One iteration = one Jacobian (and one or more residual
+    evaluations).
+
+    Why besides LM: when the optimum has gains on the box's edge (the nominal figure eight: 8 of
+    11), LM in z follows a slope that vanishes as sech^2; TRF steps onto the bounds. Measured
+    (benchmarks/tuning_vs_cmaes.py): to CMA-ES's best on the nominal figure eight in 12
+    Jacobians where LM needs 20, and to a final cost below LM's and every CMA-ES seed's. Resume
+    restarts the solver from the checkpointed point (scipy keeps its trust radius to itself).
+    """
+
+    name = "trf"
+
+    def __init__(self, problem: Problem, xtol: float = 1e-10, ftol: float = 1e-10, gtol: float = 1e-12,
+                 tr_solver: str = "lsmr"):
+        self.pr = problem
+        self.opts = dict(xtol=xtol, ftol=ftol, gtol=gtol, tr_solver=tr_solver)
+        _ = problem.residual_scale  # concrete, before anything is traced
+        self._solver = None
+        self._last = (None, None)
+
+    def _eval(self, u):
+        """(r, J) at u, in one forward-mode pass, kept for the jac call that follows an
+        accepted step: scipy asks for r at every trial point and for J at the accepted ones,
+        which here are nearly all (a Jacobian costs 3.5 residual evaluations; a separate
+        residual pass per iteration made TRF a third slower, measured)."""
+        key = np.asarray(u, float).tobytes()
+        if self._last[0] != key:
+            r, jac = self.pr.box_residuals_and_jacobian(jnp.asarray(u, self.pr.dtype))
+            self._last = (key, (np.asarray(r, float), np.asarray(jac, float)))
+        return self._last[1]
+
+    def warmup(self, st):
+        self.pr.box_residuals_and_jacobian(jnp.asarray(st["u"], self.pr.dtype))
+
+    def init(self, z0):
+        import scipy.optimize  # noqa: F401  (0.25 s on first import: not inside a timed step)
+
+        return {"u": self.pr.gmap.box_point(z0), "k": 0}
+
+    def step(self, st):
+        from scipy.optimize import least_squares  # imported by warmup/init, outside the clock
+
+        from .params import Z_MAX
+
+        if self._solver is None:
+            u0 = np.clip(st["u"], -Z_MAX, Z_MAX)
+            self._solver = _SolverThread(lambda cb: least_squares(
+                lambda u: self._eval(u)[0], u0, jac=lambda u: self._eval(u)[1], bounds=(-Z_MAX, Z_MAX),
+                method="trf", x_scale=1.0, max_nfev=10**6, callback=cb, **self.opts))
+        kind, res = self._solver.next()
+        u = np.asarray(res.x, float)
+        st = {"u": u, "k": st["k"] + 1}
+        scale2 = self.pr.residual_scale**2
+        # scipy's cost is sum(r^2) / 2; the gradient J^T r of that cost, in z's units as LM reports
+        return st, dict(z=self.pr.gmap.from_box(u), loss=2.0 * float(res.cost) / scale2,
+                        grad_norm=2.0 * float(np.linalg.norm(res.grad)) / scale2 if hasattr(res, "grad") else None,
+                        done=kind == "done", evals=self.pr.n_train)
+
+    def close(self):
+        if self._solver is not None:
+            self._solver.close()
+            self._solver = None
+
+    def dump(self, st):
+        return {"u": np.asarray(st["u"]), "k": st["k"]}
+
+    def load(self, d, z0):
+        return {"u": np.asarray(d["u"], float), "k": d["k"]}
 
 
 class _Optax:
@@ -261,6 +383,8 @@ def make_method(name: str, problem: Problem, iterations: int, seed: int = 0, **k
         return Adam(problem, iterations, **{k: v for k, v in kw.items() if k in ("lr", "clip")})
     if name == "lbfgs":
         return LBFGS(problem, **{k: v for k, v in kw.items() if k in ("memory", "linesearch_steps")})
+    if name == "trf":
+        return TRF(problem, **{k: v for k, v in kw.items() if k in ("xtol", "ftol", "gtol", "tr_solver")})
     if name == "cmaes":
         return CMAES(problem, seed=seed, **{k: v for k, v in kw.items() if k in ("popsize", "sigma0")})
     raise ValueError(f"unknown method {name!r}; choose one of {list(METHODS)}")
@@ -387,6 +511,8 @@ def tune(
                 break
     finally:
         bar.close()
+        if hasattr(m, "close"):
+            m.close()
     save(it)
     return Result(best_z=best["z"], best_val=best["val"], best_iteration=best["iteration"], history=history,
                   stopped=stopped, iterations=it, wall_s=wall, compile_s=compile_s)

@@ -68,7 +68,12 @@ class GainMap:
 
     def decode(self, z) -> tw.Gains:
         """Gains (traced leaves) from z (shape (size,)); works under jit/vmap/jacfwd."""
-        z = Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX)
+        return self.decode_box(Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX))
+
+    def decode_box(self, z) -> tw.Gains:
+        """Gains from u = Z_MAX tanh(z / Z_MAX) itself, i.e. a point of the box [-Z_MAX, Z_MAX]^size
+        (for methods that keep the box as bounds)."""
+        z = jnp.asarray(z)
         dt = z.dtype
         it = iter(range(self.size))
         lam_t = self.lam0[0] * jnp.exp(z[next(it)])
@@ -98,9 +103,19 @@ class GainMap:
             for i in self.idx:
                 z.append(math.log(float(getattr(g, k)[i]) / float(getattr(self.g0, k)[i])))
         z.append(math.log(float(g.phi) / float(self.g0.phi)))
-        # inverse of the smooth box; gains outside it map to its edge (1e-9 inside)
-        u = np.clip(np.asarray(z), -Z_MAX * (1 - 1e-9), Z_MAX * (1 - 1e-9))
-        return Z_MAX * np.arctanh(u / Z_MAX)
+        return self.from_box(z)  # gains outside the box map to its edge
+
+    @staticmethod
+    def box_point(z) -> np.ndarray:
+        """u = Z_MAX tanh(z / Z_MAX), the point of the box that z stands for."""
+        return Z_MAX * np.tanh(np.asarray(z, float) / Z_MAX)
+
+    @staticmethod
+    def from_box(u) -> np.ndarray:
+        """A finite z with box_point(z) = u; a point on the box's edge maps to 1e-9 inside it
+        (the same gains to float64 rounding: tanh(z / Z_MAX) = 1 - 1e-9)."""
+        v = np.clip(np.asarray(u, float) / Z_MAX, -(1 - 1e-9), 1 - 1e-9)
+        return Z_MAX * np.arctanh(v)
 
     def gains(self, z) -> tw.Gains:
         """Concrete, validated Gains (python floats) of a concrete z."""

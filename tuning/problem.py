@@ -50,12 +50,22 @@ def materialized_jacfwd(f):
     @g.defjvp
     def g_jvp(primals, tangents):
         (z,), (tz,) = primals, tangents
-        basis = jnp.eye(z.shape[0], dtype=z.dtype)
-        out, jac = jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, -1))(basis)
-        jac = jnp.where(jnp.isfinite(jac), jac, 0.0)
+        out, jac = value_and_jacfwd(f)(z)
         return out, jac @ tz
 
     return g
+
+
+def value_and_jacfwd(f):
+    """z -> (f(z), Jacobian of f at z): one forward-mode pass (vmap of jvp over the basis of z,
+    the primal computed once); non-finite Jacobian entries are zeroed."""
+
+    def vj(z):
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        out, jac = jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, -1))(basis)
+        return out, jnp.where(jnp.isfinite(jac), jac, 0.0)
+
+    return vj
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,6 +180,10 @@ class Problem:
         self.loss_population = jax.jit(jax.vmap(self.train_value))
         self.loss_value_and_grad = jax.jit(jax.value_and_grad(self.log_objective))
         self.residuals = materialized_jacfwd(lambda z: self.residual_scale * self.train_residuals(z))
+        # The same residuals as functions of the box point u, with their Jacobian in one pass,
+        # for the bounded least-squares method.
+        self.box_residuals_and_jacobian = jax.jit(value_and_jacfwd(
+            lambda u: self.residual_scale * self.train_residuals(u, box=True)))
         self._residual_scale = None
         self.cache = {}  # compiled method steps, shared by runs on this problem (resume, benchmarks)
         self.validate = jax.jit(self.val_value)
@@ -187,8 +201,9 @@ class Problem:
         return self._residual_scale
 
     # ------------------------------------------------------------------ single robots
-    def _final(self, z, plant, cfg):
-        cp = self.cp._replace(gains=cast_floats(self.gmap.decode(z), self.dtype))
+    def _final(self, z, plant, cfg, box=False):
+        gains = self.gmap.decode_box(z) if box else self.gmap.decode(z)
+        cp = self.cp._replace(gains=cast_floats(gains, self.dtype))
         return tw.rollout(cfg, plant, cp, self.ref_c, self.dist, self.x0)
 
     def _per_robot(self, fn, z, plants):
@@ -234,12 +249,13 @@ class Problem:
         (reverse mode through the rollout's default per-step checkpointing)."""
         return jnp.log(self.train_value(z))
 
-    def train_residuals(self, z):
-        """Residual vector rho of the training objective, sum(rho^2) ~= train_value(z)."""
+    def train_residuals(self, z, box=False):
+        """Residual vector rho of the training objective, sum(rho^2) ~= train_value(z); with
+        `box`, of the box point u = Z_MAX tanh(z / Z_MAX) instead of z (GainMap.decode_box)."""
         s = self.spec
 
         def one(z, p):
-            final, recs = self._final(z, p, self.cfg_rec)
+            final, recs = self._final(z, p, self.cfg_rec, box)
             return robot_residuals(final.metrics, recs, self.steps, self.duration, self.cfg.fall_angle,
                                    p.torque_limit, s.weights)
 
