@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 from pathlib import Path
 
@@ -61,12 +62,18 @@ def _best_time(curve):
 
 # The gradient methods, each with its settings for this benchmark (Adam's learning rate 0.3 was
 # the best of 0.1 and 0.3 on the cvar problem; a larger step is what lets it reach the box edge).
-GRADIENT_METHODS = {"lm": {}, "lbfgs": {}, "adam": {"lr": 0.3}}
-LABELS = {"lm": "Levenberg-Marquardt", "lbfgs": "L-BFGS (optax)", "adam": "Adam, lr 0.3", "cmaes": "CMA-ES, population 12 (vmap)"}
+GRADIENT_METHODS = {"lm": {}, "trf": {}, "lbfgs": {}, "adam": {"lr": 0.3}}
+LABELS = {"lm": "Levenberg-Marquardt", "trf": "bounded trust region (scipy TRF)", "lbfgs": "L-BFGS (optax)", "adam": "Adam, lr 0.3", "cmaes": "CMA-ES, population 12 (vmap)"}
 
 
-def compare(name, spec, iters, cma_budget, log):
-    """Every gradient method and CMA-ES on one problem, from the default gains, same loss."""
+def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
+    """Every gradient method and CMA-ES on one problem, from the default gains, same loss.
+
+    CMA-ES is random: its time to its best moved by 30x between runs of earlier sessions (2.6 s
+    to 79 s on the nominal problem). With several `cma_seeds` each seed is a baseline run of its
+    own; a gradient method's ratio is its time to that seed's best over the seed's time to it
+    (infinite when it never gets there), and the reported ratio is the median over the seeds.
+    """
     pr = Problem(spec)
     runs = {}
     for m, kw in GRADIENT_METHODS.items():
@@ -75,25 +82,42 @@ def compare(name, spec, iters, cma_budget, log):
         log(f"[{name}] {m}: best val {r['best_val']:.4g} in {r['wall_s']:.1f} s ({r['iterations']} it, {r['stopped']}), "
             f"compile {r['compile_s']:.1f} s")
         runs[m] = r
-    log(f"[{name}] CMA-ES ...")
-    cma = tune(pr, "cmaes", 100000, progress=False, warmup=True, patience=10**9, time_budget=cma_budget)
-    log(f"[{name}] CMA-ES: best val {cma['best_val']:.4g} in {cma['wall_s']:.1f} s ({cma['iterations']} gen), compile {cma['compile_s']:.1f} s")
-    runs["cmaes"] = cma
+    cmas = []
+    for sd in cma_seeds:
+        log(f"[{name}] CMA-ES seed {sd} ...")
+        cma = tune(pr, "cmaes", 100000, seed=sd, progress=False, warmup=True, patience=10**9, time_budget=cma_budget)
+        best, t = _best_time(_curve(cma))
+        log(f"[{name}] CMA-ES seed {sd}: best val {best:.4g} at {t:.1f} s, stopped at {cma['wall_s']:.1f} s "
+            f"({cma['iterations']} gen, {cma['stopped']}), compile {cma['compile_s']:.1f} s")
+        cmas.append(dict(seed=sd, run=cma, best=best, t=t))
+    runs["cmaes"] = cmas[0]["run"]
     curves = {m: _curve(r) for m, r in runs.items()}
-    cma_best, cma_t = _best_time(curves["cmaes"])
+    curves["cmaes_other_seeds"] = [_curve(c["run"]) for c in cmas[1:]]
+    cma0 = cmas[0]
     default = default_method(spec.objective)
     row = dict(problem=name, default_method=default, start_val=runs["lm"]["history"][0]["val"],
-               cmaes_best_val=cma_best, cmaes_time_to_best_s=cma_t, cmaes_wall_s=cma["wall_s"],
-               cmaes_generations=cma["iterations"], cmaes_rollouts=cma["history"][-1]["evals"],
-               cmaes_compile_s=cma["compile_s"], methods={})
+               cmaes_best_val=cma0["best"], cmaes_time_to_best_s=cma0["t"], cmaes_wall_s=cma0["run"]["wall_s"],
+               cmaes_generations=cma0["run"]["iterations"], cmaes_rollouts=cma0["run"]["history"][-1]["evals"],
+               cmaes_compile_s=cma0["run"]["compile_s"],
+               cmaes_seeds=[dict(seed=c["seed"], best_val=c["best"], time_to_best_s=c["t"], wall_s=c["run"]["wall_s"],
+                                 generations=c["run"]["iterations"]) for c in cmas],
+               methods={})
     for m in GRADIENT_METHODS:
-        r, t = runs[m], _time_to(curves[m], cma_best)
-        row["methods"][m] = dict(best_val=r["best_val"], time_to_cmaes_best_s=t, wall_s=r["wall_s"],
-                                 iterations=r["iterations"], compile_s=r["compile_s"],
-                                 ratio=(t / cma_t) if (t is not None and cma_t) else None,
-                                 best_z=np.asarray(r["best_z"]).tolist())
-        log(f"[{name}] {m}: time to CMA-ES best {t}, ratio {row['methods'][m]['ratio']}")
-    row["cmaes_best_z"] = np.asarray(cma["best_z"]).tolist()
+        r = runs[m]
+        per_seed = []
+        for c in cmas:
+            t = _time_to(curves[m], c["best"])
+            per_seed.append(dict(seed=c["seed"], time_to_cmaes_best_s=t,
+                                 ratio=(t / c["t"]) if (t is not None and c["t"]) else None))
+        finite = [x["ratio"] if x["ratio"] is not None else math.inf for x in per_seed]
+        med = float(np.median(finite))
+        row["methods"][m] = dict(best_val=r["best_val"], time_to_cmaes_best_s=per_seed[0]["time_to_cmaes_best_s"],
+                                 wall_s=r["wall_s"], iterations=r["iterations"], compile_s=r["compile_s"],
+                                 ratio=per_seed[0]["ratio"], ratio_median_over_seeds=med if math.isfinite(med) else None,
+                                 per_seed=per_seed, best_z=np.asarray(r["best_z"]).tolist())
+        log(f"[{name}] {m}: time to CMA-ES best (seed {cma0['seed']}) {per_seed[0]['time_to_cmaes_best_s']}, ratio "
+            f"{per_seed[0]['ratio']}; ratios per seed {[x['ratio'] for x in per_seed]}, median {med}")
+    row["cmaes_best_z"] = np.asarray(cma0["run"]["best_z"]).tolist()
     return row, {**curves, "start": row["start_val"]}, runs
 
 
@@ -104,7 +128,7 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
                           switching=spec_cvar.switching)
     pr = Problem(ev_spec)
     out = {}
-    sets = {"nominal (LM)": (spec_nom, z_nom), "default": (spec_nom, None)}
+    sets = {f"nominal ({default_method('nominal').upper()})": (spec_nom, z_nom), "default": (spec_nom, None)}
     sets.update({f"cvar ({LABELS[m].split(',')[0]})": (spec_cvar, z) for m, z in z_cvar.items()})
     gmaps = {}  # the gain map of each spec (building a Problem samples and jits its batches)
     for label, (spec, z) in sets.items():
@@ -139,20 +163,28 @@ def plot(curves, path):
 
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4.5))
     for ax, (name, c) in zip(np.atleast_1d(axes), curves.items()):
-        for key, col in zip(LABELS, ("C0", "C2", "C1", "C3")):
+        for key, col in zip(LABELS, ("C0", "C4", "C2", "C1", "C3")):
             if key not in c:
                 continue
             lab = LABELS[key] + (" (default)" if key == c.get("default") else "")
             t = np.array([p[0] for p in c[key]])
             v = np.minimum.accumulate(np.array([p[1] for p in c[key]]))
             ax.semilogy(np.r_[0.0, t], np.r_[c["start"], v], "-", drawstyle="steps-post", color=col, lw=1.8, label=lab)
+        for k, other in enumerate(c.get("cmaes_other_seeds", [])):
+            t = np.array([p[0] for p in other])
+            v = np.minimum.accumulate(np.array([p[1] for p in other]))
+            ax.semilogy(np.r_[0.0, t], np.r_[c["start"], v], "-", drawstyle="steps-post", color="C3", lw=0.8,
+                        alpha=0.4, label="CMA-ES, other seeds" if k == 0 else None)
         best = min(p[1] for p in c["cmaes"])
         ax.axhline(best, color="C3", ls=":", lw=1, label="CMA-ES best")
-        ax.set_xlabel("optimiser wall time [s] (after compile)")
+        # symlog: the nominal problem is decided in seconds, the baseline runs on for a minute
+        ax.set_xscale("symlog", linthresh=1.0, linscale=0.5)
+        ax.set_xlim(left=0.0)
+        ax.set_xlabel("optimiser wall time [s] (after compile; linear below 1 s, log above)")
         ax.set_ylabel("best validation cost so far")
         ax.set_title(name)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=9)
+        ax.legend(fontsize=8, loc="best", framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -167,6 +199,8 @@ def main(argv=None):
     ap.add_argument("--corners", type=int, default=12,
                     help="cvar problem: this many of the 64 training robots are corners of the box (default 12)")
     ap.add_argument("--only", choices=["nominal", "cvar"], default=None)
+    ap.add_argument("--cma-seeds-nominal", type=int, default=5,
+                    help="CMA-ES runs with seeds 0..K-1 on the nominal problem (default 5; one on cvar, 220 s each)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -185,15 +219,16 @@ def main(argv=None):
             corners=min(args.corners, 8 if q else 64),
             dtype="float32", duration=4.0 if q else 20.0, dt=2e-3, save_every=5),
     }
-    budgets = [({"lm": 40, "lbfgs": 60, "adam": 150}, 20.0 if q else args.cma_budget_nominal),
-               ({"lm": 20, "lbfgs": 60, "adam": 150}, 20.0 if q else args.cma_budget_cvar)]
+    budgets = [({"lm": 40, "trf": 40, "lbfgs": 60, "adam": 150}, 20.0 if q else args.cma_budget_nominal),
+               ({"lm": 20, "trf": 20, "lbfgs": 60, "adam": 150}, 20.0 if q else args.cma_budget_cvar)]
     if q:
         budgets = [({m: 5 for m in GRADIENT_METHODS}, b) for _, b in budgets]
     table, curves, runs = [], {}, {}
     for (name, spec), (iters, budget) in zip(specs.items(), budgets):
         if args.only and not name.startswith(args.only):
             continue
-        row, c, r = compare(name, spec, iters, budget, log)
+        seeds = range(args.cma_seeds_nominal if name.startswith("nominal") and not q else 1)
+        row, c, r = compare(name, spec, iters, budget, log, cma_seeds=tuple(seeds))
         c["default"] = row["default_method"]
         table.append(row)
         curves[name] = c
@@ -207,8 +242,8 @@ def main(argv=None):
         spec_cvar = specs[cname]
         spec_nom = ProblemSpec(objective="nominal", dtype="float32", duration=spec_cvar.duration, dt=spec_cvar.dt,
                                save_every=spec_cvar.save_every)
-        log("[robustness] nominal tuning on the same horizon/dt as cvar ...")
-        lm_nom = tune(Problem(spec_nom), "lm", 30, progress=False, patience=15)
+        log("[robustness] nominal tuning (the default method) on the same horizon/dt as cvar ...")
+        lm_nom = tune(Problem(spec_nom), default_method("nominal"), 30, progress=False, patience=15)
         z_cvar = {m: r["best_z"] for m, r in runs[cname][1].items()}
         result["robustness"] = robustness(spec_nom, spec_cvar, lm_nom["best_z"], z_cvar,
                                           tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log)
