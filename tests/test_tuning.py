@@ -208,6 +208,34 @@ def test_box_residuals_are_the_residuals_of_the_box_point(short_problem):
     np.testing.assert_allclose(pr.gmap.box_point(ze), edge, rtol=1e-8)
 
 
+def test_trf_reports_loss_and_gradient_as_lm_does(short_problem):
+    """TRF's per-iteration loss is sum(rho^2) / scale^2 and its gradient norm |d sum(rho^2)/dz|
+    / scale^2 at the point it reports, in the units of LM's, and a converged run ends without a
+    repeated last record."""
+    from tuning.optimize import TRF
+
+    pr = short_problem
+    m = TRF(pr)
+    st = m.init(pr.z0())
+    try:
+        for _ in range(2):
+            st, info = m.step(st)
+    finally:
+        m.close()
+    z = jnp.asarray(info["z"])
+    r = pr.residuals(z)
+    s2 = pr.residual_scale**2
+    np.testing.assert_allclose(info["loss"], float(jnp.sum(r**2)) / s2, rtol=1e-9)
+    g = 2.0 * jax.jacfwd(pr.residuals)(z).T @ r
+    np.testing.assert_allclose(info["grad_norm"], float(jnp.linalg.norm(g)) / s2, rtol=1e-6)
+    assert info["evals"] >= 1 and not info["done"]
+
+    res = tune(pr, "trf", 200, progress=False, patience=1000)
+    assert res["stopped"] == "converged"
+    h = res["history"]
+    assert h[-1]["gains"] != h[-2]["gains"] and all(r["grad_norm"] is not None for r in h[1:])
+
+
 def test_trf_resume_restarts_from_the_checkpointed_point(short_problem, tmp_path):
     """TRF's trust radius lives inside scipy, so a resumed run restarts the solver at the saved
     point: the history up to the checkpoint is kept as it was and the loss never rises after it
@@ -243,6 +271,8 @@ def test_solver_thread_steps_stops_and_surfaces_errors():
 
     short = _SolverThread(lambda cb: (cb(0), "finished")[1])
     assert short.next() == ("iteration", 0) and short.next() == ("done", "finished")
+    assert short.next() == ("done", "finished")  # after the end, the end again (no hang)
+    short.close()
 
     def broken(callback):
         raise FloatingPointError("bad residual")

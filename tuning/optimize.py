@@ -157,18 +157,25 @@ class _SolverThread:
 
         self._thread = threading.Thread(target=main, daemon=True)
         self._started = False
+        self._final = None  # ("done", result) or ("error", exception) once the solver has ended
 
     def next(self):
-        """("iteration", intermediate result) or ("done", final result)."""
-        if self._started:
-            self._go.put(None)
+        """("iteration", intermediate result) or ("done", final result); after the end, the
+        same end again (the solver thread is gone: nothing would answer)."""
+        if self._final is None:
+            if self._started:
+                self._go.put(None)
+            else:
+                self._thread.start()
+                self._started = True
+            item = self._out.get()
+            if item[0] != "iteration":
+                self._final = item
         else:
-            self._thread.start()
-            self._started = True
-        kind, val = self._out.get()
-        if kind == "error":
-            raise val
-        return kind, val
+            item = self._final
+        if item[0] == "error":
+            raise item[1]
+        return item
 
     def close(self):
         if self._started and self._thread.is_alive():
@@ -180,13 +187,13 @@ class _SolverThread:
 class TRF:
     """Bounded least squares: scipy's trust-region-reflective solver on the residual vector, as a
     function of the box point u = Z_MAX tanh(z / Z_MAX) with the box [-Z_MAX, Z_MAX] as bounds;
-    Jacobian by forward mode. One iteration = one Jacobian (and one or more residual
-    evaluations).
+    Jacobian by forward mode. One iteration = one accepted step of scipy's, i.e. one residual
+    and Jacobian evaluation per trial point (nearly always one); `evals` counts them.
 
     Why besides LM: when the optimum has gains on the box's edge (the nominal figure eight: 8 of
     11), LM in z follows a slope that vanishes as sech^2; TRF steps onto the bounds. Measured
     (benchmarks/tuning_vs_cmaes.py): to CMA-ES's best on the nominal figure eight in 12
-    Jacobians where LM needs 20, and to a final cost below LM's and every CMA-ES seed's. Resume
+    iterations where LM needs 20, and to a final cost below LM's and every CMA-ES seed's. Resume
     restarts the solver from the checkpointed point (scipy keeps its trust radius to itself).
     """
 
@@ -199,6 +206,7 @@ class TRF:
         _ = problem.residual_scale  # concrete, before anything is traced
         self._solver = None
         self._last = (None, None)
+        self._nfev = 0
 
     def _eval(self, u):
         """(r, J) at u, in one forward-mode pass, kept for the jac call that follows an
@@ -212,7 +220,7 @@ class TRF:
         return self._last[1]
 
     def warmup(self, st):
-        self.pr.box_residuals_and_jacobian(jnp.asarray(st["u"], self.pr.dtype))
+        jax.block_until_ready(self.pr.box_residuals_and_jacobian(jnp.asarray(st["u"], self.pr.dtype)))
 
     def init(self, z0):
         import scipy.optimize  # noqa: F401  (0.25 s on first import: not inside a timed step)
@@ -231,12 +239,20 @@ class TRF:
                 method="trf", x_scale=1.0, max_nfev=10**6, callback=cb, **self.opts))
         kind, res = self._solver.next()
         u = np.asarray(res.x, float)
-        st = {"u": u, "k": st["k"] + 1}
         scale2 = self.pr.residual_scale**2
-        # scipy's cost is sum(r^2) / 2; the gradient J^T r of that cost, in z's units as LM reports
+        if kind == "done":
+            # scipy reports its last step through the callback and then returns at the same
+            # point: no step of its own, so the driver records nothing more.
+            return st, dict(z=self.pr.gmap.from_box(u), loss=2.0 * float(res.cost) / scale2, grad_norm=None,
+                            done=True, evals=0, empty=True)
+        st = {"u": u, "k": st["k"] + 1}
+        evals, self._nfev = (res.nfev - self._nfev) * self.pr.n_train, res.nfev
+        # As LM reports them: sum(r^2) (scipy's cost is half of it) and |d sum(r^2) / dz|,
+        # with dz = du / (1 - (u / Z_MAX)^2); r and J at u are the last evaluation's.
+        r, jac = self._eval(u)
+        grad_z = 2.0 * (jac.T @ r) * (1.0 - (u / Z_MAX) ** 2)
         return st, dict(z=self.pr.gmap.from_box(u), loss=2.0 * float(res.cost) / scale2,
-                        grad_norm=2.0 * float(np.linalg.norm(res.grad)) / scale2 if hasattr(res, "grad") else None,
-                        done=kind == "done", evals=self.pr.n_train)
+                        grad_norm=float(np.linalg.norm(grad_z)) / scale2, done=False, evals=evals)
 
     def close(self):
         if self._solver is not None:
@@ -477,6 +493,9 @@ def tune(
             t0 = time.perf_counter()
             state, info = m.step(state)
             wall += time.perf_counter() - t0
+            if info.get("empty"):  # the method ended without a further step
+                stopped = "converged"
+                break
             evals += info["evals"]
             it += 1
             z = info["z"]
