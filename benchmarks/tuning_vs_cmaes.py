@@ -161,20 +161,21 @@ def plot(curves, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def best_so_far(ax, curve, start, **style):
+        t = np.array([p[0] for p in curve])
+        v = np.minimum.accumulate(np.array([p[1] for p in curve]))
+        ax.semilogy(np.r_[0.0, t], np.r_[start, v], "-", drawstyle="steps-post", **style)
+
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4.5))
     for ax, (name, c) in zip(np.atleast_1d(axes), curves.items()):
         for key, col in zip(LABELS, ("C0", "C4", "C2", "C1", "C3")):
             if key not in c:
                 continue
             lab = LABELS[key] + (" (default)" if key == c.get("default") else "")
-            t = np.array([p[0] for p in c[key]])
-            v = np.minimum.accumulate(np.array([p[1] for p in c[key]]))
-            ax.semilogy(np.r_[0.0, t], np.r_[c["start"], v], "-", drawstyle="steps-post", color=col, lw=1.8, label=lab)
+            best_so_far(ax, c[key], c["start"], color=col, lw=1.8, label=lab)
         for k, other in enumerate(c.get("cmaes_other_seeds", [])):
-            t = np.array([p[0] for p in other])
-            v = np.minimum.accumulate(np.array([p[1] for p in other]))
-            ax.semilogy(np.r_[0.0, t], np.r_[c["start"], v], "-", drawstyle="steps-post", color="C3", lw=0.8,
-                        alpha=0.4, label="CMA-ES, other seeds" if k == 0 else None)
+            best_so_far(ax, other, c["start"], color="C3", lw=0.8, alpha=0.4,
+                        label="CMA-ES, other seeds" if k == 0 else None)
         best = min(p[1] for p in c["cmaes"])
         ax.axhline(best, color="C3", ls=":", lw=1, label="CMA-ES best")
         # symlog: the nominal problem is decided in seconds, the baseline runs on for a minute

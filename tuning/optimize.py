@@ -238,13 +238,12 @@ class TRF:
                 lambda u: self._eval(u)[0], u0, jac=lambda u: self._eval(u)[1], bounds=(-Z_MAX, Z_MAX),
                 method="trf", x_scale=1.0, max_nfev=10**6, callback=cb, **self.opts))
         kind, res = self._solver.next()
-        u = np.asarray(res.x, float)
-        scale2 = self.pr.residual_scale**2
         if kind == "done":
             # scipy reports its last step through the callback and then returns at the same
             # point: no step of its own, so the driver records nothing more.
-            return st, dict(z=self.pr.gmap.from_box(u), loss=2.0 * float(res.cost) / scale2, grad_norm=None,
-                            done=True, evals=0, empty=True)
+            return st, dict(done=True, empty=True)
+        u = np.asarray(res.x, float)
+        scale2 = self.pr.residual_scale**2
         st = {"u": u, "k": st["k"] + 1}
         evals, self._nfev = (res.nfev - self._nfev) * self.pr.n_train, res.nfev
         # As LM reports them: sum(r^2) (scipy's cost is half of it) and |d sum(r^2) / dz|,
