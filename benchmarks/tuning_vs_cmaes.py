@@ -92,6 +92,7 @@ def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
         cmas.append(dict(seed=sd, run=cma, best=best, t=t))
     runs["cmaes"] = cmas[0]["run"]
     curves = {m: _curve(r) for m, r in runs.items()}
+    runs["cmaes_seeds"] = [c["run"] for c in cmas]
     curves["cmaes_other_seeds"] = [_curve(c["run"]) for c in cmas[1:]]
     cma0 = cmas[0]
     default = default_method(spec.objective)
@@ -118,7 +119,95 @@ def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
         log(f"[{name}] {m}: time to CMA-ES best (seed {cma0['seed']}) {per_seed[0]['time_to_cmaes_best_s']}, ratio "
             f"{per_seed[0]['ratio']}; ratios per seed {[x['ratio'] for x in per_seed]}, median {med}")
     row["cmaes_best_z"] = np.asarray(cma0["run"]["best_z"]).tolist()
+    row["float32_noise"] = float32_noise(pr, cma0["run"]["best_z"])
     return row, {**curves, "start": row["start_val"]}, runs
+
+
+# Relative size of the gain moves that probe float32 rounding in the validation cost: far below
+# any step an optimiser takes near its end, far above float64 rounding.
+NOISE_MOVE = 1e-6
+
+
+def float32_noise(pr, z, n=16, seed=0):
+    """The validation cost at z and at n points moved by NOISE_MOVE (relative) from it, in the
+    problem's float32; float64_tables evaluates the same points in float64."""
+    rng = np.random.default_rng(seed)
+    zs = [np.asarray(z, float)] + [np.asarray(z, float) * (1 + NOISE_MOVE * rng.standard_normal(len(z)))
+                                  for _ in range(n)]
+    return dict(z=[v.tolist() for v in zs], float32=[float(pr.validate(jax.numpy.asarray(v, pr.dtype))) for v in zs])
+
+
+def _returned(history):
+    """(wall time, named gains) each time a run's best-so-far validation cost improved: the
+    gains the run would return if stopped from then on (tune's best tracking)."""
+    out, best = [], math.inf
+    for r in history:
+        if r["val"] < best:
+            best = r["val"]
+            out.append((r["wall_s"], r["gains"]))
+    return out
+
+
+def float64_tables(specs_runs, rows, log):
+    """The comparison again with every run's returned gains re-costed in float64.
+
+    The runs tune and validate in float32, whose rounding in a 40 000-step rollout moves the
+    nominal cost by ~1e-4 relative between gains 1e-6 apart (row["float32_noise"]): as large as
+    the gaps between the best costs, and CMA-ES, which keeps the minimum of thousands of noisy
+    values, is favoured by it. In float64 the same moves change the cost by < 1e-7. A run's
+    float64 curve is the float64 cost of the gains it would return at each time (it need not fall
+    monotonically); a baseline seed's target is the lowest float64 cost among its returned gains
+    (the strictest choice), reached at the first time its returned gains are that good.
+    Enables float64 for the rest of the process: call it last.
+    """
+    import dataclasses
+
+    jax.config.update("jax_enable_x64", True)
+    out = {}
+    for row in rows:
+        spec, runs = specs_runs[row["problem"]]
+        p64 = Problem(dataclasses.replace(spec, dtype="float64"))
+        cache = {}
+
+        def cost(named):
+            key = tuple(sorted(named.items()))
+            if key not in cache:
+                z = p64.gmap.encode(p64.gmap.from_named(named))
+                cache[key] = float(p64.validate(jax.numpy.asarray(z)))
+            return cache[key]
+
+        def curve(run):
+            return [(t, cost(g)) for t, g in _returned(run["history"])]
+
+        curves = {m: curve(runs[m]) for m in GRADIENT_METHODS}
+        seed_curves = [curve(r) for r in runs["cmaes_seeds"]]
+        curves["cmaes"], curves["cmaes_other_seeds"] = seed_curves[0], seed_curves[1:]
+        seeds = []
+        for c, sd in zip(seed_curves, row["cmaes_seeds"]):
+            best = min(v for _, v in c)
+            seeds.append(dict(seed=sd["seed"], best_val=best, time_to_best_s=_time_to(c, best)))
+        methods = {}
+        for m in GRADIENT_METHODS:
+            per = []
+            for sd in seeds:
+                t = _time_to(curves[m], sd["best_val"])
+                per.append(dict(seed=sd["seed"], time_to_cmaes_best_s=t,
+                                ratio=t / sd["time_to_best_s"] if t is not None and sd["time_to_best_s"] else None))
+            med = float(np.median([x["ratio"] if x["ratio"] is not None else math.inf for x in per]))
+            methods[m] = dict(best_val=min(v for _, v in curves[m]), final_val=curves[m][-1][1], per_seed=per,
+                              ratio_median_over_seeds=med if math.isfinite(med) else None)
+            log(f"[float64 {row['problem']}] {m}: best {methods[m]['best_val']:.6g}, ratios per seed "
+                f"{[x['ratio'] for x in per]}, median {med}")
+        noise = row["float32_noise"]
+        n64 = [float(p64.validate(jax.numpy.asarray(z))) for z in noise["z"]]
+        f32 = np.asarray(noise["float32"])
+        noise_summary = dict(move=NOISE_MOVE, float32_rel_std=float(np.std(f32) / np.mean(f32)),
+                             float64_rel_std=float(np.std(n64) / np.mean(n64)),
+                             float32_minus_float64_rel=float((f32[0] - n64[0]) / n64[0]))
+        log(f"[float64 {row['problem']}] CMA-ES seeds' best {[format(x['best_val'], '.6g') for x in seeds]}; "
+            f"noise at seed {seeds[0]['seed']}'s best: {noise_summary}")
+        out[row["problem"]] = dict(cmaes_seeds=seeds, methods=methods, noise=noise_summary, curves=curves)
+    return out
 
 
 def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
@@ -155,15 +244,19 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
     return out
 
 
-def plot(curves, path):
+def plot(curves, path, extra=None):
+    """Best validation cost so far against wall time, a panel per problem; `extra` panels (curves
+    with "monotone": False) draw the cost of the returned gains as it is, not its running minimum."""
+    curves = {**curves, **(extra or {})}
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def best_so_far(ax, curve, start, **style):
+    def best_so_far(ax, curve, start, monotone=True, **style):
         t = np.array([p[0] for p in curve])
-        v = np.minimum.accumulate(np.array([p[1] for p in curve]))
+        v = np.array([p[1] for p in curve])
+        v = np.minimum.accumulate(v) if monotone else v
         ax.semilogy(np.r_[0.0, t], np.r_[start, v], "-", drawstyle="steps-post", **style)
 
     fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4.5))
@@ -172,9 +265,9 @@ def plot(curves, path):
             if key not in c:
                 continue
             lab = LABELS[key] + (" (default)" if key == c.get("default") else "")
-            best_so_far(ax, c[key], c["start"], color=col, lw=1.8, label=lab)
+            best_so_far(ax, c[key], c["start"], c.get("monotone", True), color=col, lw=1.8, label=lab)
         for k, other in enumerate(c.get("cmaes_other_seeds", [])):
-            best_so_far(ax, other, c["start"], color="C3", lw=0.8, alpha=0.4,
+            best_so_far(ax, other, c["start"], c.get("monotone", True), color="C3", lw=0.8, alpha=0.4,
                         label="CMA-ES, other seeds" if k == 0 else None)
         best = min(p[1] for p in c["cmaes"])
         ax.axhline(best, color="C3", ls=":", lw=1, label="CMA-ES best")
@@ -182,7 +275,8 @@ def plot(curves, path):
         ax.set_xscale("symlog", linthresh=1.0, linscale=0.5)
         ax.set_xlim(left=0.0)
         ax.set_xlabel("optimiser wall time [s] (after compile; linear below 1 s, log above)")
-        ax.set_ylabel("best validation cost so far")
+        ax.set_ylabel("best validation cost so far" if c.get("monotone", True)
+                      else "float64 validation cost of the gains it would return")
         ax.set_title(name)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="best", framealpha=0.9)
@@ -234,7 +328,6 @@ def main(argv=None):
         table.append(row)
         curves[name] = c
         runs[name] = (spec, r)
-    plot(curves, out / "tuning_vs_cmaes.png")
     result = {"device": jax.devices()[0].device_kind, "platform": platform.platform(), "table": table,
               "curves": curves}
 
@@ -245,13 +338,20 @@ def main(argv=None):
                                save_every=spec_cvar.save_every)
         log("[robustness] nominal tuning (the default method) on the same horizon/dt as cvar ...")
         nom = tune(Problem(spec_nom), default_method("nominal"), 30, progress=False, patience=15)
-        z_cvar = {m: r["best_z"] for m, r in runs[cname][1].items()}
+        z_cvar = {m: runs[cname][1][m]["best_z"] for m in (*GRADIENT_METHODS, "cmaes")}
         result["robustness"] = robustness(spec_nom, spec_cvar, nom["best_z"], z_cvar,
                                           tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log)
         result["robustness_setup"] = (f"nominal: tuned from the default gains with {default_method('nominal')} on the cvar problem's horizon and dt; "
                                       "cvar: each method's best gains of the comparison above; "
                                       "evaluated on 256 fresh robots (+-20 %, seed 12345, ids 1000000+), "
                                       "full 40 s figure eight at 1 ms, tanh switching")
+    log("[float64] every run's returned gains re-costed in float64 ...")
+    result["float64"] = float64_tables(runs, table, log)
+    f64_nominal = {k: v for k, v in result["float64"].items() if k.startswith("nominal")}
+    plot(curves, out / "tuning_vs_cmaes.png",
+         {f"{k}: returned gains re-costed in float64": {**v["curves"], "start": v["curves"]["lm"][0][1], "default": curves[k]["default"],
+                                                       "monotone": False}
+          for k, v in f64_nominal.items()})
     from twsbr_jax.io import write_json_atomic
 
     write_json_atomic(out / "tuning_vs_cmaes.json", result)

@@ -48,6 +48,19 @@ def test_parameterization_keeps_stability_conditions():
     np.testing.assert_allclose(gm.encode(g0), 0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("mode", ["underactuated", "fully-actuated"])
+def test_named_gains_round_trip(mode):
+    """history.json's named gains give back the gains they came from (benchmarks re-evaluate
+    them in float64), untuned entries from g0."""
+    g0 = tw.Gains.default(PAPER)
+    gm = GainMap(g0, PAPER, mode)
+    z = np.random.default_rng(1).normal(0, 1, gm.size)
+    back, ref = gm.from_named(gm.named(z)).to_dict(), gm.gains(z).to_dict()
+    assert back.keys() == ref.keys()
+    for k in ref:
+        np.testing.assert_allclose(back[k], ref[k], rtol=1e-12)
+
+
 def test_cvar_helpers():
     x = jnp.arange(1.0, 101.0)
     # mean of the worst 10 of 1..100 is 95.5; the RU estimator at the empirical quantile

@@ -70,17 +70,17 @@ class GainMap:
         """Gains (traced leaves) from z (shape (size,)); works under jit/vmap/jacfwd."""
         return self.decode_box(Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX))
 
-    def decode_box(self, z) -> tw.Gains:
+    def decode_box(self, u) -> tw.Gains:
         """Gains from u = Z_MAX tanh(z / Z_MAX) itself, i.e. a point of the box [-Z_MAX, Z_MAX]^size
         (for methods that keep the box as bounds)."""
-        z = jnp.asarray(z)
-        dt = z.dtype
+        u = jnp.asarray(u)
+        dt = u.dtype
         it = iter(range(self.size))
-        lam_t = self.lam0[0] * jnp.exp(z[next(it)])
-        lam_s = self.lam0[1] * jnp.exp(z[next(it)])
-        lam_a = lam_s + self.gap0 * jnp.exp(z[next(it)])
+        lam_t = self.lam0[0] * jnp.exp(u[next(it)])
+        lam_s = self.lam0[1] * jnp.exp(u[next(it)])
+        lam_a = lam_s + self.gap0 * jnp.exp(u[next(it)])
         if self.mode == "underactuated":
-            c = self.cmax * jax.nn.sigmoid(z[next(it)] + _logit(self.c0 / self.cmax))
+            c = self.cmax * jax.nn.sigmoid(u[next(it)] + _logit(self.c0 / self.cmax))
         else:
             c = jnp.asarray(self.c0, dt)
         vecs = {}
@@ -88,9 +88,9 @@ class GainMap:
             base = [float(v) for v in getattr(self.g0, k)]
             vals = [jnp.asarray(b, dt) for b in base]
             for i in self.idx:
-                vals[i] = base[i] * jnp.exp(z[next(it)])
+                vals[i] = base[i] * jnp.exp(u[next(it)])
             vecs[k] = tuple(vals)
-        phi = float(self.g0.phi) * jnp.exp(z[next(it)])
+        phi = float(self.g0.phi) * jnp.exp(u[next(it)])
         return tw.Gains(lam=(lam_t, lam_s, lam_a), c=c, kp=vecs["kp"], ki=vecs["ki"], kr=vecs["kr"], phi=phi)
 
     def encode(self, g: tw.Gains) -> np.ndarray:
@@ -133,3 +133,17 @@ class GainMap:
                 out[f"{k}[{i}]"] = getattr(g, k)[i]
         out["phi"] = g.phi
         return {k: float(np.asarray(v)) for k, v in out.items()}
+
+    def from_named(self, named: dict) -> tw.Gains:
+        """The Gains of a `named` dict (a history.json record): tuned entries from it, the rest
+        from g0."""
+        lam = (named["lam_theta"], named["lam_s"], named["lam_alpha"])
+        c = named["c"] if self.mode == "underactuated" else float(self.g0.c)
+        vecs = {}
+        for k in ("kp", "ki", "kr"):
+            vals = [float(v) for v in getattr(self.g0, k)]
+            for i in self.idx:
+                vals[i] = named[f"{k}[{i}]"]
+            vecs[k] = tuple(vals)
+        return tw.Gains.from_dict(tw.Gains(lam=lam, c=c, kp=vecs["kp"], ki=vecs["ki"], kr=vecs["kr"],
+                                           phi=named["phi"]).to_dict())

@@ -50,7 +50,7 @@ def sampler_name() -> str:
     return "twsbr_jax.uncertainty.sample_one(UncertaintySpec.default(frac))"
 
 
-def plackett_burman_12() -> "np.ndarray":
+def plackett_burman_12():
     """The 12-run Plackett-Burman design for 11 two-level factors, entries +-1 (rows: runs).
     Every field sits at each end of its range in 6 runs and every pair of fields is balanced."""
     import numpy as np

@@ -165,7 +165,7 @@ def run(args) -> int:
         wall_seconds=res.wall_seconds,
         samples_per_second=res.samples_per_second,
         steps_per_second=res.steps_per_second,
-        replay_hint=f"add --replay ID to this command to re-run sample ID with its trajectory",
+        replay_hint="add --replay ID to this command to re-run sample ID with its trajectory",
     )
     from .io import write_json_atomic, write_npz_atomic
 
