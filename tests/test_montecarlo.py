@@ -281,8 +281,8 @@ def test_gradient_matches_central_differences_and_reverse_mode():
 
 
 # ------------------------------------------------------------------ the spec
-def _draws(spec, ids, plant=None):
-    e = experiment(1.0)
+def _draws(spec, ids, plant=None, e=None):
+    e = experiment(1.0) if e is None else e
     plant, _, _, dist, x0 = e.data if plant is None else (plant,) + e.data[1:]
 
     @jax.jit
@@ -385,3 +385,29 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
     err = capsys.readouterr().err.strip()
     assert rc == 2
     assert len(err.splitlines()) == 1 and needle in err, err
+
+
+def test_a_sample_is_the_same_robot_in_float32_and_float64():
+    """A float32 study's sample i replayed or validated in float64 is the same robot (and sees
+    the same measurement noise), to float32 rounding of its draws: jax.random's float64 draws use
+    other bits of the key, so every draw is made in float32."""
+    spec = unc.UncertaintySpec(params=unc.UncertaintySpec.default(0.2).params,
+                               disturbance_ranges=(("push_torque", (-3.0, 3.0)),),
+                               initial=(("alpha", unc.Spread("normal", abs=0.05)),))
+    ids = np.arange(64)
+    e32, e64 = experiment(1.0), experiment(1.0, dtype=jnp.float64)
+    d32, d64 = _draws(spec, ids, e=e32), _draws(spec, ids, e=e64)
+    assert d64["body_mass"].dtype == np.float64
+    for k in d32:
+        if np.issubdtype(d32[k].dtype, np.floating):
+            # one float32 rounding of the centre times (1 + rel z): a few ulp of float32
+            np.testing.assert_allclose(d64[k], d32[k], rtol=4e-7, atol=1e-30, err_msg=k)
+        else:
+            np.testing.assert_array_equal(d64[k], d32[k], err_msg=k)
+    from twsbr_jax.disturbances import Disturbance
+    from twsbr_jax.integrators import State
+
+    dist = Disturbance(noise_std=(0.01,) * 8, noise_seed=7)
+    m32 = dist.measure(State(*([jnp.zeros((), jnp.float32)] * 8)), 3)
+    m64 = dist.measure(State(*([jnp.zeros((), jnp.float64)] * 8)), 3)
+    np.testing.assert_allclose(np.array(m64), np.array(m32), rtol=1e-6)

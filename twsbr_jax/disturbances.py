@@ -47,7 +47,8 @@ class Disturbance(NamedTuple):
     def measure(self, x, step):
         """The measured state: x plus seeded Gaussian noise for control step `step`."""
         key = jax.random.fold_in(jax.random.key(self.noise_seed), step)
-        z = jax.random.normal(key, (8,), dtype=jnp.result_type(x[0]))
+        # drawn in float32 whatever the dtype, so a float64 replay sees the same noise
+        z = jax.random.normal(key, (8,), dtype=jnp.float32).astype(jnp.result_type(x[0]))
         return type(x)(*(xi + self.noise_std[i] * z[i] for i, xi in enumerate(x)))
 
     @property

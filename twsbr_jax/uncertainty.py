@@ -312,10 +312,18 @@ def sample_key(seed, sample_id):
     return jax.random.fold_in(jax.random.key(jnp.asarray(seed, jnp.uint32)), jnp.asarray(sample_id, jnp.uint32))
 
 
+# Every draw is made in float32 and then cast to the simulation dtype: jax.random's float64
+# draws use other bits of the key, so drawing in the simulation dtype would make sample i of a
+# float32 study a different robot from sample i replayed (or validated) in float64.
+DRAW_DTYPE = jnp.float32
+
+
 def _z(key, dist, dtype):
     if dist == "uniform":
-        return jax.random.uniform(key, (), dtype, -1.0, 1.0)
-    return jax.random.normal(key, (), dtype)
+        z = jax.random.uniform(key, (), DRAW_DTYPE, -1.0, 1.0)
+    else:
+        z = jax.random.normal(key, (), DRAW_DTYPE)
+    return z.astype(dtype)
 
 
 def _spread_value(key, sp: Spread, center, dtype):
@@ -347,7 +355,7 @@ def sample_one(spec: UncertaintySpec, key, plant: Params, disturbance: Disturban
     d = disturbance
     changes, drawn = {}, {}
     for name, (lo, hi) in spec.disturbance_ranges:
-        u = jax.random.uniform(jax.random.fold_in(key, _STREAM_DIST[name]), (), dtype, lo, hi)
+        u = jax.random.uniform(jax.random.fold_in(key, _STREAM_DIST[name]), (), DRAW_DTYPE, lo, hi).astype(dtype)
         drawn[f"disturbance_{name}"] = u
         if name == "sine_amplitude_scale":
             changes["sine_amplitude"] = tuple(a * u for a in d.sine_amplitude)
