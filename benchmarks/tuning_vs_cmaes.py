@@ -12,10 +12,12 @@ with a forward-mode Jacobian, L-BFGS and Adam with reverse-mode gradients) and b
 population 12, simulated at once with vmap), on the same loss; the clock counts the optimiser's
 own steps (validation excluded), after a warm-up compile that is timed and reported separately:
 
-1. nominal: the paper figure eight (40 s, 1 ms), one nominal robot.
+1. nominal: the paper figure eight (40 s, 1 ms), one nominal robot, in float64 (the nominal
+   default: float32 rounding is as large as the differences between the best gains).
 2. cvar: CVaR_0.9 over 64 robots with +-20 % parameter uncertainty, validated on 128 held-out
    robots; one lap of the figure eight (20 s) at dt 2 ms while tuning, to keep the CMA-ES run
-   affordable on a 2-core machine.
+   affordable on a 2-core machine; float32 (the robust default), and every run's returned gains
+   re-costed in float64 afterwards.
 
 For each: the baseline's best validation cost and the time it needed to reach it, the time each
 gradient method needed to reach the same cost, and the ratio (the issue asks for <= 1/3 for the
@@ -30,6 +32,7 @@ p95 of the max position error after 5 s, and the success rate (no fall, finite).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import platform
@@ -119,7 +122,11 @@ def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
         log(f"[{name}] {m}: time to CMA-ES best (seed {cma0['seed']}) {per_seed[0]['time_to_cmaes_best_s']}, ratio "
             f"{per_seed[0]['ratio']}; ratios per seed {[x['ratio'] for x in per_seed]}, median {med}")
     row["cmaes_best_z"] = np.asarray(cma0["run"]["best_z"]).tolist()
-    row["float32_noise"] = float32_noise(pr, cma0["run"]["best_z"])
+    row["rounding_noise"] = {"at CMA-ES seed 0's best": rounding_noise(spec, cma0["run"]["best_z"]),
+                             f"at {default}'s best": rounding_noise(spec, runs[default]["best_z"])}
+    log(f"[{name}] rounding: " + "; ".join(f"{k}: float32 rel std {v['float32_rel_std']:.2g}, float64 "
+                                           f"{v['float64_rel_std']:.2g}, float32 - float64 {v['float32_minus_float64_rel']:+.2g}"
+                                           for k, v in row["rounding_noise"].items()))
     return row, {**curves, "start": row["start_val"]}, runs
 
 
@@ -128,13 +135,20 @@ def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
 NOISE_MOVE = 1e-6
 
 
-def float32_noise(pr, z, n=16, seed=0):
-    """The validation cost at z and at n points moved by NOISE_MOVE (relative) from it, in the
-    problem's float32; float64_tables evaluates the same points in float64."""
+def rounding_noise(spec, z, n=16, seed=0):
+    """The validation cost at z and at n points moved by NOISE_MOVE (relative) from it, in
+    float32 and in float64 (needs x64 enabled): how much of a cost difference is rounding."""
     rng = np.random.default_rng(seed)
     zs = [np.asarray(z, float)] + [np.asarray(z, float) * (1 + NOISE_MOVE * rng.standard_normal(len(z)))
                                   for _ in range(n)]
-    return dict(z=[v.tolist() for v in zs], float32=[float(pr.validate(jax.numpy.asarray(v, pr.dtype))) for v in zs])
+    out = dict(move=NOISE_MOVE)
+    for dt in ("float32", "float64"):
+        p = Problem(dataclasses.replace(spec, dtype=dt))
+        v = np.array([float(p.validate(jax.numpy.asarray(x, p.dtype))) for x in zs])
+        out[f"{dt}_rel_std"] = float(np.std(v) / np.mean(v))
+        out[dt] = v.tolist()
+    out["float32_minus_float64_rel"] = float((out["float32"][0] - out["float64"][0]) / out["float64"][0])
+    return out
 
 
 def _returned(history):
@@ -149,23 +163,22 @@ def _returned(history):
 
 
 def float64_tables(specs_runs, rows, log):
-    """The comparison again with every run's returned gains re-costed in float64.
+    """The comparison of each float32 problem again, every run's returned gains re-costed in
+    float64.
 
-    The runs tune and validate in float32, whose rounding in a 40 000-step rollout moves the
-    nominal cost by ~1e-4 relative between gains 1e-6 apart (row["float32_noise"]): as large as
-    the gaps between the best costs, and CMA-ES, which keeps the minimum of thousands of noisy
-    values, is favoured by it. In float64 the same moves change the cost by < 1e-7. A run's
-    float64 curve is the float64 cost of the gains it would return at each time (it need not fall
-    monotonically); a baseline seed's target is the lowest float64 cost among its returned gains
-    (the strictest choice), reached at the first time its returned gains are that good.
-    Enables float64 for the rest of the process: call it last.
+    float32 rounding moves a 10 000-step cost by ~1e-4 relative between gains 1e-6 apart and by
+    up to ~1 % against float64 (row["rounding_noise"]): as large as the gaps between the best
+    costs, and CMA-ES, which keeps the minimum of thousands of noisy values, is favoured by it.
+    A run's float64 curve is the float64 cost of the gains it would return at each time (it need
+    not fall monotonically); a baseline seed's target is the lowest float64 cost among its
+    returned gains (the strictest choice), reached at the first time its returned gains are
+    that good.
     """
-    import dataclasses
-
-    jax.config.update("jax_enable_x64", True)
     out = {}
     for row in rows:
         spec, runs = specs_runs[row["problem"]]
+        if spec.dtype != "float32":
+            continue
         p64 = Problem(dataclasses.replace(spec, dtype="float64"))
         cache = {}
 
@@ -198,15 +211,8 @@ def float64_tables(specs_runs, rows, log):
                               ratio_median_over_seeds=med if math.isfinite(med) else None)
             log(f"[float64 {row['problem']}] {m}: best {methods[m]['best_val']:.6g}, ratios per seed "
                 f"{[x['ratio'] for x in per]}, median {med}")
-        noise = row["float32_noise"]
-        n64 = [float(p64.validate(jax.numpy.asarray(z))) for z in noise["z"]]
-        f32 = np.asarray(noise["float32"])
-        noise_summary = dict(move=NOISE_MOVE, float32_rel_std=float(np.std(f32) / np.mean(f32)),
-                             float64_rel_std=float(np.std(n64) / np.mean(n64)),
-                             float32_minus_float64_rel=float((f32[0] - n64[0]) / n64[0]))
-        log(f"[float64 {row['problem']}] CMA-ES seeds' best {[format(x['best_val'], '.6g') for x in seeds]}; "
-            f"noise at seed {seeds[0]['seed']}'s best: {noise_summary}")
-        out[row["problem"]] = dict(cmaes_seeds=seeds, methods=methods, noise=noise_summary, curves=curves)
+        log(f"[float64 {row['problem']}] CMA-ES seeds' best {[format(x['best_val'], '.6g') for x in seeds]}")
+        out[row["problem"]] = dict(cmaes_seeds=seeds, methods=methods, curves=curves)
     return out
 
 
@@ -307,9 +313,10 @@ def main(argv=None):
 
     q = args.quick
     specs = {
-        "nominal figure eight (40 s, 1 ms)": ProblemSpec(objective="nominal", dtype="float32",
-                                                         duration=8.0 if q else None),
-        "cvar 0.9 over 64 robots (+-20 %, 20 s, 2 ms)": ProblemSpec(
+        # each problem in its default dtype (tuning.problem.resolve_dtype), every method alike
+        "nominal figure eight (40 s, 1 ms, float64)": ProblemSpec(objective="nominal", dtype="float64",
+                                                                  duration=8.0 if q else None),
+        "cvar 0.9 over 64 robots (+-20 %, 20 s, 2 ms, float32)": ProblemSpec(
             objective="cvar", samples=8 if q else 64, val_samples=16 if q else 128, uncertainty=0.2,
             corners=min(args.corners, 8 if q else 64),
             dtype="float32", duration=4.0 if q else 20.0, dt=2e-3, save_every=5),
@@ -334,7 +341,7 @@ def main(argv=None):
     if not args.only or args.only == "cvar":
         cname = list(specs)[1]
         spec_cvar = specs[cname]
-        spec_nom = ProblemSpec(objective="nominal", dtype="float32", duration=spec_cvar.duration, dt=spec_cvar.dt,
+        spec_nom = ProblemSpec(objective="nominal", dtype="float64", duration=spec_cvar.duration, dt=spec_cvar.dt,
                                save_every=spec_cvar.save_every)
         log("[robustness] nominal tuning (the default method) on the same horizon/dt as cvar ...")
         nom = tune(Problem(spec_nom), default_method("nominal"), 30, progress=False, patience=15)
@@ -345,13 +352,12 @@ def main(argv=None):
                                       "cvar: each method's best gains of the comparison above; "
                                       "evaluated on 256 fresh robots (+-20 %, seed 12345, ids 1000000+), "
                                       "full 40 s figure eight at 1 ms, tanh switching")
-    log("[float64] every run's returned gains re-costed in float64 ...")
+    log("[float64] the float32 problems' returned gains re-costed in float64 ...")
     result["float64"] = float64_tables(runs, table, log)
-    f64_nominal = {k: v for k, v in result["float64"].items() if k.startswith("nominal")}
     plot(curves, out / "tuning_vs_cmaes.png",
-         {f"{k}: returned gains re-costed in float64": {**v["curves"], "start": v["curves"]["lm"][0][1], "default": curves[k]["default"],
-                                                       "monotone": False}
-          for k, v in f64_nominal.items()})
+         {f"{k.replace(', float32', '')}: returned gains re-costed in float64":
+          {**v["curves"], "start": v["curves"]["lm"][0][1], "default": curves[k]["default"], "monotone": False}
+          for k, v in result["float64"].items()})
     from twsbr_jax.io import write_json_atomic
 
     write_json_atomic(out / "tuning_vs_cmaes.json", result)

@@ -186,6 +186,28 @@ def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     assert 0 < float(g.c) < float(tw.critical_c(pr.nominal))
 
 
+@pytest.mark.parametrize("method", ["lm", "trf", "lbfgs", "adam"])
+def test_every_method_runs_a_float32_problem_beside_float64(method):
+    """A float32 problem with float64 enabled (a float64 nominal tuning and a float32 robust one
+    in one process, as in benchmarks/tuning_vs_cmaes.py) runs (optimistix made LM's trust-region
+    state float64, and LM then failed on mixed dtypes)."""
+    assert jax.config.jax_enable_x64  # tests/conftest.py
+    pr = Problem(ProblemSpec(objective="nominal", dtype="float32", duration=0.5, save_every=5))
+    res = tune(pr, method, 2, progress=False, patience=100)
+    assert res["iterations"] == 2 and np.all(np.isfinite(res["best_z"]))
+    assert math.isfinite(res["best_val"]) and res["best_val"] <= res["history"][0]["val"]
+
+
+def test_default_dtype_follows_the_objective():
+    """float64 for one robot (float32 rounding is as large as the last improvements), float32
+    for the robust objectives; an explicit dtype wins; a bad one is named."""
+    assert ProblemSpec(objective="nominal").dtype == "float64"
+    assert ProblemSpec(objective="cvar").dtype == ProblemSpec(objective="mean").dtype == "float32"
+    assert ProblemSpec(objective="nominal", dtype="float32").dtype == "float32"
+    with pytest.raises(ValueError, match="float16"):
+        ProblemSpec(dtype="float16")
+
+
 @pytest.mark.parametrize("method", ["lm", "lbfgs"])
 def test_resume_continues_where_it_stopped(short_problem, tmp_path, method):
     pr = short_problem

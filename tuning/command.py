@@ -44,7 +44,8 @@ def add_arguments(p) -> None:
 
     add_common(p, scenario_default="figure8")
     # Gradients need a smooth switching function: tanh by default while tuning (--switching).
-    p.set_defaults(switching="tanh")
+    # --dtype: float64 for the nominal objective, float32 for the robust ones (resolve_dtype).
+    p.set_defaults(switching="tanh", dtype=None)
     p.add_argument("--objective", choices=OBJECTIVES, default="nominal",
                    help="nominal: one robot; mean / cvar: over --samples sampled robots")
     p.add_argument("--samples", type=positive_int, default=64, help="training robots (mean, cvar)")
@@ -101,6 +102,9 @@ def run(args) -> int:
         raise UserError("--controller: only the paper's controller has gains to tune (lqr has none)")
     if args.switching == "sign":
         raise UserError("--switching sign has no useful gradient; tune with tanh (default) or sat")
+    from .problem import resolve_dtype
+
+    args.dtype = resolve_dtype(args.objective, args.dtype)
     setup = build_setup(args)
     out = Path(args.out)
     if sys.argv[1:2] == ["tune"]:

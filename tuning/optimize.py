@@ -103,6 +103,9 @@ class LM:
         # this problem so that a second run (resume, benchmark) hits the compiled step.
         eqx = self._eqx
         dyn, static = eqx.partition(state, eqx.is_array)
+        # With x64 enabled, optimistix makes the trust region's step size float64 whatever y's
+        # dtype, and a float32 problem then fails on mixed dtypes in the damped solve.
+        dyn = jax.tree.map(lambda a: a.astype(y.dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, dyn)
         static = self.pr.cache.setdefault(("lm-static", self._key), static)
         return {"y": y, "state": eqx.combine(dyn, static), "k": 0}
 

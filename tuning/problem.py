@@ -98,6 +98,21 @@ def _split_batch(fn, mesh: Mesh, batch, *shared):
     return jax.tree.map(lambda a: a[:n], out)
 
 
+def resolve_dtype(objective: str, dtype: str | None) -> str:
+    """The tuning dtype: as given, else float64 for `nominal` and float32 for `mean` / `cvar`.
+
+    One robot has little to vectorize, so float64 costs it little (bench.json: 1.4x the float32
+    time of a batch-1 rollout, equal at 16; TRF on the nominal figure eight takes 0.09 s an
+    iteration in either), while float32 rounding in a 40 000-step rollout moves the cost by ~1e-4
+    relative between gains 1e-6 apart and by up to ~1 % against float64: more than the last
+    improvements an optimiser is after, which it then chases in noise. The robust objectives keep
+    float32, 2.1-2.3x faster over batches of 256 robots and more: pass float64 to validate them.
+    """
+    if dtype is not None:
+        return dtype
+    return "float64" if objective == "nominal" else "float32"
+
+
 @dataclasses.dataclass(frozen=True)
 class ProblemSpec:
     """Everything that defines a tuning problem (and must match when a run is resumed)."""
@@ -118,10 +133,13 @@ class ProblemSpec:
     mode: str = "underactuated"
     switching: str = "tanh"
     lean_feedforward: bool = True
-    dtype: str = "float64"
+    dtype: str | None = None  # None: resolve_dtype (float64 for nominal, float32 for mean / cvar)
     weights: LossWeights = LossWeights()
 
     def __post_init__(self):
+        object.__setattr__(self, "dtype", resolve_dtype(self.objective, self.dtype))
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype {self.dtype!r} must be 'float32' or 'float64'")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"unknown objective {self.objective!r}; choose one of {list(OBJECTIVES)}")
         if not (0.0 < self.cvar_level < 1.0):
