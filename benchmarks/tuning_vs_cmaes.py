@@ -250,40 +250,51 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
     return out
 
 
-def plot(curves, path, extra=None):
-    """Best validation cost so far against wall time, a panel per problem; `extra` panels (curves
-    with "monotone": False) draw the cost of the returned gains as it is, not its running minimum."""
-    curves = {**curves, **(extra or {})}
+def plot(curves, path):
+    """Best validation cost so far against wall time, a panel per problem, and for the nominal
+    problem a second panel of the same curves as the excess over the lowest cost any run found
+    (its differences, ~1 %, are invisible on the first)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def best_so_far(ax, curve, start, monotone=True, **style):
-        t = np.array([p[0] for p in curve])
-        v = np.array([p[1] for p in curve])
-        v = np.minimum.accumulate(v) if monotone else v
-        ax.semilogy(np.r_[0.0, t], np.r_[start, v], "-", drawstyle="steps-post", **style)
+    panels = dict(curves)
+    for name, c in curves.items():
+        if name.startswith("nominal"):
+            floor = min(p[1] for k in c if k in LABELS for p in c[k])
+            floor = min([floor] + [p[1] for o in c.get("cmaes_other_seeds", []) for p in o])
+            panels[f"{name}: excess over the lowest cost found"] = {**c, "floor": floor}
 
-    fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4.5))
-    for ax, (name, c) in zip(np.atleast_1d(axes), curves.items()):
+    def best_so_far(ax, curve, start, floor=None, **style):
+        t = np.array([p[0] for p in curve])
+        v = np.minimum.accumulate(np.array([p[1] for p in curve]))
+        v = np.r_[start, v]
+        if floor is not None:  # relative excess, the lowest cost itself drawn at 1e-6
+            v = np.maximum((v - floor) / floor, 1e-6)
+        ax.semilogy(np.r_[0.0, t], v, "-", drawstyle="steps-post", **style)
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.5))
+    for ax, (name, c) in zip(np.atleast_1d(axes), panels.items()):
+        floor = c.get("floor")
         for key, col in zip(LABELS, ("C0", "C4", "C2", "C1", "C3")):
             if key not in c:
                 continue
             lab = LABELS[key] + (" (default)" if key == c.get("default") else "")
-            best_so_far(ax, c[key], c["start"], c.get("monotone", True), color=col, lw=1.8, label=lab)
+            best_so_far(ax, c[key], c["start"], floor, color=col, lw=1.8, label=lab)
         for k, other in enumerate(c.get("cmaes_other_seeds", [])):
-            best_so_far(ax, other, c["start"], c.get("monotone", True), color="C3", lw=0.8, alpha=0.4,
+            best_so_far(ax, other, c["start"], floor, color="C3", lw=0.8, alpha=0.4,
                         label="CMA-ES, other seeds" if k == 0 else None)
         best = min(p[1] for p in c["cmaes"])
-        ax.axhline(best, color="C3", ls=":", lw=1, label="CMA-ES best")
+        ax.axhline(best if floor is None else (best - floor) / floor, color="C3", ls=":", lw=1,
+                   label="CMA-ES best (seed 0)" if c.get("cmaes_other_seeds") else "CMA-ES best")
         # symlog: the nominal problem is decided in seconds, the baseline runs on for a minute
         ax.set_xscale("symlog", linthresh=1.0, linscale=0.5)
         ax.set_xlim(left=0.0)
         ax.set_xlabel("optimiser wall time [s] (after compile; linear below 1 s, log above)")
-        ax.set_ylabel("best validation cost so far" if c.get("monotone", True)
-                      else "float64 validation cost of the gains it would return")
-        ax.set_title(name)
+        ax.set_ylabel("best validation cost so far" if floor is None else
+                      "(best so far - lowest found) / lowest found")
+        ax.set_title(name if len(name) < 60 else name.replace(": ", ":\n", 1), fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="best", framealpha=0.9)
     fig.tight_layout()
@@ -326,7 +337,12 @@ def main(argv=None):
     if q:
         budgets = [({m: 5 for m in GRADIENT_METHODS}, b) for _, b in budgets]
     table, curves, runs = [], {}, {}
-    for (name, spec), (iters, budget) in zip(specs.items(), budgets):
+    # The float32 problem first, in a process without float64 enabled, as `twsbr tune` runs it:
+    # enabling float64 changes a float32 run's rounding slightly (a few constants are then
+    # computed in float64), and Adam's cvar path with it (its run in a float64-enabled process
+    # early-stopped after 36 iterations at 4.0e-5 instead of 82 at 3.1e-5).
+    order = sorted(zip(specs.items(), budgets), key=lambda x: x[0][1].dtype != "float32")
+    for (name, spec), (iters, budget) in order:
         if args.only and not name.startswith(args.only):
             continue
         seeds = range(args.cma_seeds_nominal if name.startswith("nominal") and not q else 1)
@@ -335,6 +351,8 @@ def main(argv=None):
         table.append(row)
         curves[name] = c
         runs[name] = (spec, r)
+    table.sort(key=lambda row: list(specs).index(row["problem"]))
+    curves = {k: curves[k] for k in specs if k in curves}
     result = {"device": jax.devices()[0].device_kind, "platform": platform.platform(), "table": table,
               "curves": curves}
 
@@ -354,10 +372,7 @@ def main(argv=None):
                                       "full 40 s figure eight at 1 ms, tanh switching")
     log("[float64] the float32 problems' returned gains re-costed in float64 ...")
     result["float64"] = float64_tables(runs, table, log)
-    plot(curves, out / "tuning_vs_cmaes.png",
-         {f"{k.replace(', float32', '')}: returned gains re-costed in float64":
-          {**v["curves"], "start": v["curves"]["lm"][0][1], "default": curves[k]["default"], "monotone": False}
-          for k, v in result["float64"].items()})
+    plot(curves, out / "tuning_vs_cmaes.png")
     from twsbr_jax.io import write_json_atomic
 
     write_json_atomic(out / "tuning_vs_cmaes.json", result)
