@@ -166,10 +166,10 @@ def float64_tables(specs_runs, rows, log):
     """The comparison of each float32 problem again, every run's returned gains re-costed in
     float64.
 
-    float32 rounding moves a 10 000-step cost by ~1e-4 relative between gains 1e-6 apart and by
-    up to ~1 % against float64 (row["rounding_noise"]): as large as the gaps between the best
-    costs, and CMA-ES, which keeps the minimum of thousands of noisy values, is favoured by it.
-    A run's float64 curve is the float64 cost of the gains it would return at each time (it need
+    float32 rounding moves a cost by 1e-4 or more (relative std) between gains 1e-6 apart
+    (row["rounding_noise"]), and CMA-ES, which keeps the minimum of thousands of noisy values, is
+    favoured by it: the re-costing checks that a comparison does not rest on it. A run's float64
+    curve is the float64 cost of the gains it would return at each time (it need
     not fall monotonically); a baseline seed's target is the lowest float64 cost among its
     returned gains (the strictest choice), reached at the first time its returned gains are
     that good.

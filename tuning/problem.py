@@ -103,9 +103,10 @@ def resolve_dtype(objective: str, dtype: str | None) -> str:
 
     One robot has little to vectorize, so float64 costs it little (bench.json: 1.4x the float32
     time of a batch-1 rollout, equal at 16; TRF on the nominal figure eight takes 0.09 s an
-    iteration in either), while float32 rounding in a 40 000-step rollout moves the cost by ~1e-4
-    relative between gains 1e-6 apart and by up to ~1 % against float64: more than the last
-    improvements an optimiser is after, which it then chases in noise. The robust objectives keep
+    iteration in either), while float32 rounding in a 40 000-step rollout moves the cost by 2e-4
+    to 1.4e-2 (relative std) between gains 1e-6 apart and by 2 % to 55 % against float64
+    (benchmarks/tuning_vs_cmaes.py, near the optimum): more than the last improvements an
+    optimiser is after, which it then chases in noise. The robust objectives keep
     float32, 2.1-2.3x faster over batches of 256 robots and more: pass float64 to validate them.
     """
     if dtype is not None:
