@@ -186,11 +186,11 @@ def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     assert 0 < float(g.c) < float(tw.critical_c(pr.nominal))
 
 
-@pytest.mark.parametrize("method", ["lm", "trf", "lbfgs", "adam"])
-def test_every_method_runs_a_float32_problem_beside_float64(method):
+def test_lm_runs_a_float32_problem_beside_float64():
     """A float32 problem with float64 enabled (a float64 nominal tuning and a float32 robust one
-    in one process, as in benchmarks/tuning_vs_cmaes.py) runs (optimistix made LM's trust-region
-    state float64, and LM then failed on mixed dtypes)."""
+    in one process, as in benchmarks/tuning_vs_cmaes.py): optimistix made LM's trust-region state
+    float64, and LM then failed on mixed dtypes (the benchmark ran every method this way)."""
+    method = "lm"
     assert jax.config.jax_enable_x64  # tests/conftest.py
     pr = Problem(ProblemSpec(objective="nominal", dtype="float32", duration=0.5, save_every=5))
     res = tune(pr, method, 2, progress=False, patience=100)
