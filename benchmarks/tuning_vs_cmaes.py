@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import platform
@@ -63,6 +64,25 @@ def _best_time(curve):
     return best, _time_to(curve, best)
 
 
+def _seed_ratios(curve, seeds):
+    """For each baseline seed (seed, its best cost, its time to it): the curve's time to that
+    cost and its ratio to the seed's time (None: never); and the median ratio over the seeds
+    (None when infinite: most seeds never reached)."""
+    per = []
+    for sd, best, t_best in seeds:
+        t = _time_to(curve, best)
+        per.append(dict(seed=sd, time_to_cmaes_best_s=t, ratio=t / t_best if t is not None and t_best else None))
+    med = float(np.median([x["ratio"] if x["ratio"] is not None else math.inf for x in per]))
+    return per, (med if math.isfinite(med) else None)
+
+
+@functools.lru_cache(maxsize=None)
+def _problem(spec: ProblemSpec) -> Problem:
+    """One Problem per spec: building one samples its robots, and its jitted functions compile
+    on first use, so the re-evaluations below share them."""
+    return Problem(spec)
+
+
 # The gradient methods, each with its settings for this benchmark (Adam's learning rate 0.3 was
 # the best of 0.1 and 0.3 on the cvar problem; a larger step is what lets it reach the box edge).
 GRADIENT_METHODS = {"lm": {}, "trf": {}, "lbfgs": {}, "adam": {"lr": 0.3}}
@@ -77,7 +97,7 @@ def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
     own; a gradient method's ratio is its time to that seed's best over the seed's time to it
     (infinite when it never gets there), and the reported ratio is the median over the seeds.
     """
-    pr = Problem(spec)
+    pr = _problem(spec)
     runs = {}
     for m, kw in GRADIENT_METHODS.items():
         log(f"[{name}] {m} ...")
@@ -108,16 +128,10 @@ def compare(name, spec, iters, cma_budget, log, cma_seeds=(0,)):
                methods={})
     for m in GRADIENT_METHODS:
         r = runs[m]
-        per_seed = []
-        for c in cmas:
-            t = _time_to(curves[m], c["best"])
-            per_seed.append(dict(seed=c["seed"], time_to_cmaes_best_s=t,
-                                 ratio=(t / c["t"]) if (t is not None and c["t"]) else None))
-        finite = [x["ratio"] if x["ratio"] is not None else math.inf for x in per_seed]
-        med = float(np.median(finite))
+        per_seed, med = _seed_ratios(curves[m], [(c["seed"], c["best"], c["t"]) for c in cmas])
         row["methods"][m] = dict(best_val=r["best_val"], time_to_cmaes_best_s=per_seed[0]["time_to_cmaes_best_s"],
                                  wall_s=r["wall_s"], iterations=r["iterations"], compile_s=r["compile_s"],
-                                 ratio=per_seed[0]["ratio"], ratio_median_over_seeds=med if math.isfinite(med) else None,
+                                 ratio=per_seed[0]["ratio"], ratio_median_over_seeds=med,
                                  per_seed=per_seed, best_z=np.asarray(r["best_z"]).tolist())
         log(f"[{name}] {m}: time to CMA-ES best (seed {cma0['seed']}) {per_seed[0]['time_to_cmaes_best_s']}, ratio "
             f"{per_seed[0]['ratio']}; ratios per seed {[x['ratio'] for x in per_seed]}, median {med}")
@@ -143,7 +157,7 @@ def rounding_noise(spec, z, n=16, seed=0):
                                   for _ in range(n)]
     out = dict(move=NOISE_MOVE)
     for dt in ("float32", "float64"):
-        p = Problem(dataclasses.replace(spec, dtype=dt))
+        p = _problem(dataclasses.replace(spec, dtype=dt))
         v = np.array([float(p.validate(jax.numpy.asarray(x, p.dtype))) for x in zs])
         out[f"{dt}_rel_std"] = float(np.std(v) / np.mean(v))
         out[dt] = v.tolist()
@@ -179,7 +193,7 @@ def float64_tables(specs_runs, rows, log):
         spec, runs = specs_runs[row["problem"]]
         if spec.dtype != "float32":
             continue
-        p64 = Problem(dataclasses.replace(spec, dtype="float64"))
+        p64 = _problem(dataclasses.replace(spec, dtype="float64"))
         cache = {}
 
         def cost(named):
@@ -201,14 +215,9 @@ def float64_tables(specs_runs, rows, log):
             seeds.append(dict(seed=sd["seed"], best_val=best, time_to_best_s=_time_to(c, best)))
         methods = {}
         for m in GRADIENT_METHODS:
-            per = []
-            for sd in seeds:
-                t = _time_to(curves[m], sd["best_val"])
-                per.append(dict(seed=sd["seed"], time_to_cmaes_best_s=t,
-                                ratio=t / sd["time_to_best_s"] if t is not None and sd["time_to_best_s"] else None))
-            med = float(np.median([x["ratio"] if x["ratio"] is not None else math.inf for x in per]))
+            per, med = _seed_ratios(curves[m], [(x["seed"], x["best_val"], x["time_to_best_s"]) for x in seeds])
             methods[m] = dict(best_val=min(v for _, v in curves[m]), final_val=curves[m][-1][1], per_seed=per,
-                              ratio_median_over_seeds=med if math.isfinite(med) else None)
+                              ratio_median_over_seeds=med)
             log(f"[float64 {row['problem']}] {m}: best {methods[m]['best_val']:.6g}, ratios per seed "
                 f"{[x['ratio'] for x in per]}, median {med}")
         log(f"[float64 {row['problem']}] CMA-ES seeds' best {[format(x['best_val'], '.6g') for x in seeds]}")
@@ -225,12 +234,8 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
     out = {}
     sets = {f"nominal ({default_method('nominal').upper()})": (spec_nom, z_nom), "default": (spec_nom, None)}
     sets.update({f"cvar ({LABELS[m].split(',')[0]})": (spec_cvar, z) for m, z in z_cvar.items()})
-    gmaps = {}  # the gain map of each spec (building a Problem samples and jits its batches)
     for label, (spec, z) in sets.items():
-        if z is None:
-            gains = g0
-        else:
-            gains = gmaps.setdefault(spec, Problem(spec).gmap).gains(z)
+        gains = g0 if z is None else _problem(spec).gmap.gains(z)
         zz = pr.gmap.encode(gains)
         ev = pr.evaluate(zz)
         ok = ev.status == 0
@@ -362,7 +367,7 @@ def main(argv=None):
         spec_nom = ProblemSpec(objective="nominal", dtype="float64", duration=spec_cvar.duration, dt=spec_cvar.dt,
                                save_every=spec_cvar.save_every)
         log("[robustness] nominal tuning (the default method) on the same horizon/dt as cvar ...")
-        nom = tune(Problem(spec_nom), default_method("nominal"), 30, progress=False, patience=15)
+        nom = tune(_problem(spec_nom), default_method("nominal"), 30, progress=False, patience=15)
         z_cvar = {m: runs[cname][1][m]["best_z"] for m in (*GRADIENT_METHODS, "cmaes")}
         result["robustness"] = robustness(spec_nom, spec_cvar, nom["best_z"], z_cvar,
                                           tw.Gains.default(tw.Params.paper()), 32 if q else 256, 12345, log)

@@ -190,10 +190,9 @@ def test_lm_runs_a_float32_problem_beside_float64():
     """A float32 problem with float64 enabled (a float64 nominal tuning and a float32 robust one
     in one process, as in benchmarks/tuning_vs_cmaes.py): optimistix made LM's trust-region state
     float64, and LM then failed on mixed dtypes (the benchmark ran every method this way)."""
-    method = "lm"
     assert jax.config.jax_enable_x64  # tests/conftest.py
     pr = Problem(ProblemSpec(objective="nominal", dtype="float32", duration=0.5, save_every=5))
-    res = tune(pr, method, 2, progress=False, patience=100)
+    res = tune(pr, "lm", 2, progress=False, patience=100)
     assert res["iterations"] == 2 and np.all(np.isfinite(res["best_z"]))
     assert math.isfinite(res["best_val"]) and res["best_val"] <= res["history"][0]["val"]
 
