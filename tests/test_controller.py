@@ -321,3 +321,42 @@ def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
     assert grad_of_error(tw.SetPoint()) == 0.0  # nothing moves: finite and exactly zero
     g = grad_of_error(tw.Figure8())
     assert np.isfinite(g) and g != 0.0
+
+
+def test_vmap_of_grad_equals_a_loop_of_grads():
+    # The rollout copies the gains per robot so that reverse mode accumulates their cotangents
+    # inside the loop (rollout.py); batching must not change any robot's gradient. Four robots
+    # (two of them saturating their torque), gradients w.r.t. the gains and the body mass.
+    from twsbr_jax.disturbances import NAMED
+    from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout
+
+    p = tw.Params.paper(motor_friction=1e-3, torque_limit=20.0)
+    ccfg, cp = tw.make_controller(p)
+    cfg = RolloutConfig(steps=300, controller=ccfg)
+    cp64, ref, dist = cast_floats((cp, tw.Figure8(amplitude=1.0, period=20.0), NAMED["sine"]), jnp.float64)
+    x0 = initial_state(ccfg, cp64.nominal, ref, 0.0, jnp.float64)
+    rng = np.random.default_rng(3)
+    fields = {n: float(getattr(p, n)) * (1 + 0.2 * rng.uniform(-1, 1, 4)) for n in tw.field_names()}
+    fields["torque_limit"] = np.array([20.0, 0.8, 20.0, 1.5])
+    plants = cast_floats(tw.unchecked(**fields, body_reaction=True), jnp.float64)
+
+    def loss(gains, mass, plant):
+        final, _ = rollout(cfg, plant.replace(body_mass=mass), cp64._replace(gains=gains), ref, dist, x0)
+        m = final.metrics
+        return (m.sum_sq_position_error + 1e-3 * m.sum_sq_effort + m.torque_variation) / cfg.steps
+
+    grad = jax.grad(loss, argnums=(0, 1))
+    batched = jax.jit(jax.vmap(grad, in_axes=(None, 0, 0)))(cp64.gains, plants.body_mass, plants)
+    one = jax.jit(grad)
+    for i in range(4):
+        plant_i = jax.tree.map(lambda a: a[i], plants)
+        g_i = one(cp64.gains, plant_i.body_mass, plant_i)
+        leaves_i = [np.asarray(a) for a in jax.tree.leaves(g_i)]
+        assert g_i[1] != 0 and sum(np.count_nonzero(a) for a in leaves_i) > 10  # gradients that act
+        for a, b in zip(leaves_i, jax.tree.leaves(batched)):
+            b = np.asarray(b)[i]
+            assert np.all(np.isfinite(b))
+            # Same operations in both programs; only XLA's fusion (and so the order of a few
+            # float64 additions) differs: measured up to 6e-14 relative after 300 steps, where a
+            # mix-up between robots (plants 20 % apart) would show as 1e-2 or more.
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * np.max(np.abs(a)))
