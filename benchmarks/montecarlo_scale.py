@@ -1,6 +1,7 @@
 """Monte Carlo scaling benchmark: throughput and peak memory of `montecarlo.run_sweep`.
 
-    python benchmarks/montecarlo_scale.py                      # 4096 and 100 000 samples, 5 s set-point
+    python benchmarks/montecarlo_scale.py --out benchmarks/results/montecarlo_scale.json
+        # 1 024 to 1 000 000 samples, 5 s set-point (about 4 minutes on 2 cores)
     python benchmarks/montecarlo_scale.py --samples 4096 --chunks 1024 2048 4096   # chunk sweep (per device)
 
 Each configuration runs in a fresh process so that its peak resident memory (getrusage maxrss,
@@ -55,7 +56,7 @@ def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, nargs="+", default=[4096, 100_000])
+    ap.add_argument("--samples", type=int, nargs="+", default=[1024, 4096, 16_384, 100_000, 1_000_000])
     ap.add_argument("--chunks", type=int, nargs="+", default=[0], help="robots per device per chunk (0: default)")
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,7 @@
 """Markdown table and plot from bench.json (no measurement here).
 
     python -m benchmarks.report DIR     # DIR/bench.json -> DIR/bench.md, DIR/bench.png
+                                        # (+ a Monte Carlo panel from DIR/montecarlo_scale.json)
 """
 
 from __future__ import annotations
@@ -73,13 +74,14 @@ def markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(res: dict, path: Path) -> None:
+def plot(res: dict, path: Path, mc_rows: list | None = None) -> None:
+    """The bench figures; `mc_rows` (montecarlo_scale.json, when there) adds the Monte Carlo panel."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
+    fig, ax = plt.subplots(1, 4 if mc_rows else 3, figsize=(21 if mc_rows else 16, 4.6))
     s = res["throughput_vs_batch"]
     b = s["batches"]
     a = ax[0]
@@ -112,18 +114,41 @@ def plot(res: dict, path: Path) -> None:
     a.xaxis.set_minor_formatter(NullFormatter())
     a.grid(True, which="both", alpha=0.3)
     a.legend(fontsize=8)
+    if mc_rows:
+        _plot_montecarlo(ax[3], mc_rows)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
+def _plot_montecarlo(a, rows: list) -> None:
+    """Wall time (compile apart) and peak resident memory against the sample count."""
+    rows = sorted(rows, key=lambda r: r["samples"])
+    n = [r["samples"] for r in rows]
+    a.loglog(n, [r["wall_seconds"] for r in rows], "o-", label="wall time (compile apart)")
+    a.loglog(n, [r["samples"] / 6e3 for r in rows], "k:", lw=1, label="6 000 samples/s")
+    r0 = rows[0]
+    a.set(xlabel="samples", ylabel="wall time (s)",
+          title=f"Monte Carlo sweep ({r0['duration_s']:g} s, {r0['steps_per_robot']} steps, {r0['devices']} devices)")
+    a.grid(True, which="both", alpha=0.3)
+    b = a.twinx()
+    b.semilogx(n, [r["peak_rss_MiB"] for r in rows], "s--", color="tab:green", label="peak resident memory")
+    b.set_ylabel("peak resident memory (MiB)")
+    b.set_ylim(0, 1.3 * max(r["peak_rss_MiB"] for r in rows))
+    h1, l1 = a.get_legend_handles_labels()
+    h2, l2 = b.get_legend_handles_labels()
+    a.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
+
+
 def write_report(out_dir) -> tuple[Path, Path]:
+    """DIR/bench.json (and DIR/montecarlo_scale.json, when there) -> DIR/bench.md, DIR/bench.png."""
     out = Path(out_dir)
     res = json.loads((out / "bench.json").read_text())
+    mc = out / "montecarlo_scale.json"
     md = out / "bench.md"
     png = out / "bench.png"
     md.write_text(markdown(res))
-    plot(res, png)
+    plot(res, png, json.loads(mc.read_text()) if mc.exists() else None)
     return md, png
 
 
