@@ -57,7 +57,6 @@ def test_numba_matches_jax_rollout_float64():
 
 
 def test_numba_reference_table_matches_jax_reference():
-    from twsbr_jax.references import flat_derivatives, lean_angle, time_derivatives
     from twsbr_jax.rollout import reference_sample
 
     cfg, plants, cp, ref, dist = _case()
