@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -126,7 +127,8 @@ def _plot_montecarlo(a, rows: list) -> None:
     rows = sorted(rows, key=lambda r: r["samples"])
     n = [r["samples"] for r in rows]
     a.loglog(n, [r["wall_seconds"] for r in rows], "o-", label="wall time (compile apart)")
-    a.loglog(n, [r["samples"] / 6e3 for r in rows], "k:", lw=1, label="6 000 samples/s")
+    rate = statistics.median(r["samples"] / r["wall_seconds"] for r in rows)
+    a.loglog(n, [k / rate for k in n], "k:", lw=1, label=f"linear: {rate:,.0f} samples/s (median)")
     r0 = rows[0]
     a.set(xlabel="samples", ylabel="wall time (s)",
           title=f"Monte Carlo sweep ({r0['duration_s']:g} s, {r0['steps_per_robot']} steps, {r0['devices']} devices)")
