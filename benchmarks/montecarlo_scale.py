@@ -4,8 +4,8 @@
         # 1 024 to 1 000 000 samples, 5 s set-point (about 4 minutes on 2 cores)
     python benchmarks/montecarlo_scale.py --samples 4096 --chunks 1024 2048 4096   # chunk sweep (per device)
 
-Each configuration runs in a fresh process so that its peak resident memory (getrusage maxrss,
-which counts XLA's buffers; tracemalloc would not) is its own. Compilation is timed apart and
+Each configuration runs in a fresh process so that its peak resident memory (VmHWM, which
+counts XLA's buffers; tracemalloc would not) is its own. Compilation is timed apart and
 excluded from the throughput. Prints one JSON line per configuration and writes them to --out.
 """
 
@@ -18,9 +18,23 @@ import subprocess
 import sys
 
 
-def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) -> dict:
+def _peak_rss_mib() -> float:
+    """This process's peak resident memory, MiB: VmHWM, which starts afresh at exec (getrusage's
+    maxrss carries the parent's peak across exec on Linux, so a child of a large process, e.g.
+    of `twsbr bench`, would report its parent's)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
     import resource
 
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) -> dict:
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
     from twsbr_jax import montecarlo as mc  # first: it exposes one XLA host device per core
 
@@ -32,9 +46,9 @@ def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) 
     exp = mc.make_experiment(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0)
     n_dev = jax.device_count()
     chunk = None if chunk_per_device is None else chunk_per_device * n_dev
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_before = _peak_rss_mib()
     r = mc.run_sweep(exp, samples, seed, chunk=chunk, progress=False)
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = _peak_rss_mib()
     s = r.samples
     return {
         "samples": samples,
@@ -66,16 +80,23 @@ def main() -> None:
     if a.one:
         print(json.dumps(one(a.samples[0], a.chunks[0] or None, a.duration, a.seed)))
         return
-    rows = []
-    for n in a.samples:
-        for c in a.chunks:
-            cmd = [sys.executable, __file__, "--one", "--samples", str(n), "--chunks", str(c),
-                   "--duration", str(a.duration), "--seed", str(a.seed)]
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1]
-            print(out, flush=True)
-            rows.append(json.loads(out))
+    rows = measure(a.samples, a.chunks, a.duration, a.seed, echo=True)
     with open(a.out, "w") as f:
         json.dump(rows, f, indent=2)
+
+
+def measure(samples, chunks=(0,), duration: float = 5.0, seed: int = 0, echo: bool = False) -> list[dict]:
+    """One row (the `one` dict) per (sample count, chunk), each measured in a fresh process."""
+    rows = []
+    for n in samples:
+        for c in chunks:
+            cmd = [sys.executable, __file__, "--one", "--samples", str(n), "--chunks", str(c),
+                   "--duration", str(duration), "--seed", str(seed)]
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1]
+            if echo:
+                print(out, flush=True)
+            rows.append(json.loads(out))
+    return rows
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """Markdown table and plot from bench.json (no measurement here).
 
     python -m benchmarks.report DIR     # DIR/bench.json -> DIR/bench.md, DIR/bench.png
-                                        # (+ a Monte Carlo panel from DIR/montecarlo_scale.json)
 """
 
 from __future__ import annotations
@@ -67,6 +66,14 @@ def markdown(res: dict) -> str:
                   f"{next(iter(vb.values()))['horizon_steps']} steps):", "", "| robots | value_and_grad / forward |",
                   "|---|---|"]
         lines += [f"| {b} | {vb[b]['ratio']:.2f} |" for b in sorted(vb, key=int)]
+    mc = res.get("montecarlo_vs_samples") or []
+    if mc:
+        r0 = mc[0]
+        lines += ["", f"Monte Carlo sweep ({r0['duration_s']:g} s balancing, {r0['steps_per_robot']} steps per robot, "
+                  f"{r0['dtype']}, {r0['devices']} devices, a fresh process per count, compile apart):", "",
+                  "| samples | wall time, s | samples/s | peak resident memory, MiB |", "|---|---|---|---|"]
+        lines += [f"| {r['samples']} | {r['wall_seconds']:.2f} | {r['samples_per_second']:.0f} | {r['peak_rss_MiB']:.0f} |"
+                  for r in sorted(mc, key=lambda r: r["samples"])]
     s = res["throughput_vs_batch"]
     lines += ["", f"| batch | JAX f32 | JAX f64 | numba f64 | (M robot-steps/s, {s['horizon_steps']} steps) |",
               "|---|---|---|---|---|"]
@@ -76,7 +83,7 @@ def markdown(res: dict) -> str:
 
 
 def plot(res: dict, path: Path, mc_rows: list | None = None) -> None:
-    """The bench figures; `mc_rows` (montecarlo_scale.json, when there) adds the Monte Carlo panel."""
+    """The bench figures; `mc_rows` (bench.json's montecarlo_vs_samples) adds the Monte Carlo panel."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -143,14 +150,13 @@ def _plot_montecarlo(a, rows: list) -> None:
 
 
 def write_report(out_dir) -> tuple[Path, Path]:
-    """DIR/bench.json (and DIR/montecarlo_scale.json, when there) -> DIR/bench.md, DIR/bench.png."""
+    """DIR/bench.json -> DIR/bench.md, DIR/bench.png."""
     out = Path(out_dir)
     res = json.loads((out / "bench.json").read_text())
-    mc = out / "montecarlo_scale.json"
     md = out / "bench.md"
     png = out / "bench.png"
     md.write_text(markdown(res))
-    plot(res, png, json.loads(mc.read_text()) if mc.exists() else None)
+    plot(res, png, res.get("montecarlo_vs_samples"))
     return md, png
 
 

@@ -217,13 +217,15 @@ def sizes(quick: bool, tiny: bool = False) -> dict:
     """Problem sizes: full, quick (under 3 minutes) or tiny (the tests' smoke run)."""
     if tiny:
         return dict(batch=8, steps=40, reps=1, py_steps=20, batches=[1, 4], sweep_steps=20, gbatch=2,
-                    horizons=[20, 40], timed={40})
+                    horizons=[20, 40], timed={40}, mc_samples=[])
     if quick:
         return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=3, py_steps=100, batches=[1, 256, 4096],
-                    sweep_steps=HEADLINE_STEPS, gbatch=256, horizons=[250, 1000], timed={250, 1000})
+                    sweep_steps=HEADLINE_STEPS, gbatch=256, horizons=[250, 1000], timed={250, 1000},
+                    mc_samples=[1024, 8192])
     return dict(batch=HEADLINE_BATCH, steps=HEADLINE_STEPS, reps=5, py_steps=400,
                 batches=[1, 16, 256, 1024, 4096, 16384, 65536], sweep_steps=1000, gbatch=256,
-                horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000}, other_gbatches=[64, 1024])
+                horizons=[250, 500, 1000, 2000, 4000], timed={500, 2000}, other_gbatches=[64, 1024],
+                mc_samples=[1024, 4096, 16384, 65536])
 
 
 def run_suite(quick: bool = True, tiny: bool = False) -> dict:
@@ -316,6 +318,16 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
         vs_batch[str(b)] = {k: g[k] for k in keys}
         _log(f"grad batch {b}, horizon {n}, checkpoint 1: value_and_grad / forward {g['ratio']:.2f}")
     res["grad_over_forward_vs_batch"] = vs_batch
+
+    # Monte Carlo wall time and peak memory against the sample count (montecarlo_scale.py: a
+    # fresh process per count, so that each peak resident memory is its own)
+    if sz["mc_samples"]:
+        from . import montecarlo_scale
+
+        res["montecarlo_vs_samples"] = rows = montecarlo_scale.measure(sz["mc_samples"])
+        for r in rows:
+            _log(f"Monte Carlo {r['samples']} samples: {r['wall_seconds']:.2f} s, {r['samples_per_second']:.0f} samples/s, "
+                 f"peak {r['peak_rss_MiB']:.0f} MiB")
 
     # compile time of each public entry point (the batched forward and the gradient were
     # compiled above: their measured compile times are reused)

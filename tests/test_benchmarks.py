@@ -123,10 +123,14 @@ def test_bench_pieces_and_report_smoke(tmp_path):
     json.loads((tmp_path / "bench.json").read_text())
     md, png = report.write_report(tmp_path)
     assert "numba" in md.read_text() and png.stat().st_size > 1000
-    # with montecarlo_scale.json beside it, the figure gains the Monte Carlo panel
-    rows = [{"samples": n, "wall_seconds": n / 5e3, "peak_rss_MiB": 500.0, "duration_s": 5.0,
-             "steps_per_robot": 5000, "devices": 2} for n in (1024, 4096)]
+    # with the Monte Carlo rows (one real, measured in its own process), the report gains their
+    # table and the figure its fourth panel
+    from benchmarks import montecarlo_scale
+
+    rows = montecarlo_scale.measure([16], duration=0.05)
+    assert rows[0]["samples"] == 16 and rows[0]["wall_seconds"] > 0 and rows[0]["success_rate"] == 1.0
     size = png.stat().st_size
-    write_json_atomic(tmp_path / "montecarlo_scale.json", rows)
+    res["montecarlo_vs_samples"] = rows
+    write_json_atomic(tmp_path / "bench.json", res)
     md, png = report.write_report(tmp_path)
-    assert png.stat().st_size > size
+    assert "| 16 |" in md.read_text() and png.stat().st_size > size
