@@ -58,7 +58,7 @@ def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) 
         "device_kind": jax.devices()[0].device_kind,
         "chunk": r.chunk,
         "compile_seconds": round(r.compile_seconds, 2),
-        "wall_seconds": round(r.wall_seconds, 2),
+        "wall_seconds": round(r.wall_seconds, 4),
         "samples_per_second": round(r.samples_per_second, 1),
         "robot_steps_per_second": round(r.steps_per_second),
         "peak_rss_MiB": round(rss, 1),

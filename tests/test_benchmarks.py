@@ -127,8 +127,8 @@ def test_bench_pieces_and_report_smoke(tmp_path):
     # table and the figure its fourth panel
     from benchmarks import montecarlo_scale
 
-    rows = montecarlo_scale.measure([16], duration=0.05)
-    assert rows[0]["samples"] == 16 and rows[0]["wall_seconds"] > 0 and rows[0]["success_rate"] == 1.0
+    rows = montecarlo_scale.measure([16], duration=0.5)
+    assert rows[0]["samples"] == 16 and rows[0]["samples_per_second"] > 0 and rows[0]["success_rate"] == 1.0
     size = png.stat().st_size
     res["montecarlo_vs_samples"] = rows
     write_json_atomic(tmp_path / "bench.json", res)
