@@ -12,11 +12,16 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import importlib.util
+
+    from twsbr_jax.cli import UserError
     from twsbr_jax.io import write_json_atomic
 
     from .report import write_report
     from .suite import run_suite
 
+    if importlib.util.find_spec("numba") is None:  # the native baseline: fail before any work
+        raise UserError("numba is not installed; the benchmarks need it: pip install -e '.[bench]'")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = run_suite(quick=args.quick)

@@ -134,3 +134,15 @@ def test_bench_pieces_and_report_smoke(tmp_path):
     write_json_atomic(tmp_path / "bench.json", res)
     md, png = report.write_report(tmp_path)
     assert "| 16 |" in md.read_text() and png.stat().st_size > size
+
+
+def test_bench_without_numba_exits_2_before_any_work(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    from twsbr_jax import cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))
+    out = tmp_path / "b"
+    assert cli.main(["bench", "--quick", "--out", str(out)]) == 2
+    assert "numba is not installed" in capsys.readouterr().err and not out.exists()
