@@ -82,13 +82,14 @@ def markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(res: dict, path: Path, mc_rows: list | None = None) -> None:
-    """The bench figures; `mc_rows` (bench.json's montecarlo_vs_samples) adds the Monte Carlo panel."""
+def plot(res: dict, path: Path) -> None:
+    """The bench figures; bench.json's montecarlo_vs_samples, when there, adds the Monte Carlo panel."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    mc_rows = res.get("montecarlo_vs_samples")
     fig, ax = plt.subplots(1, 4 if mc_rows else 3, figsize=(21 if mc_rows else 16, 4.6))
     s = res["throughput_vs_batch"]
     b = s["batches"]
@@ -156,7 +157,7 @@ def write_report(out_dir) -> tuple[Path, Path]:
     md = out / "bench.md"
     png = out / "bench.png"
     md.write_text(markdown(res))
-    plot(res, png, res.get("montecarlo_vs_samples"))
+    plot(res, png)
     return md, png
 
 
