@@ -14,7 +14,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import importlib.util
 
-    from twsbr_jax.cli import UserError
+    from twsbr_jax.cli.options import UserError
     from twsbr_jax.io import write_json_atomic
 
     from .report import write_report

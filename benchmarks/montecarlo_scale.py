@@ -35,12 +35,14 @@ def _peak_rss_mib() -> float:
 
 
 def one(samples: int, chunk_per_device: int | None, duration: float, seed: int) -> dict:
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-    from twsbr_jax import montecarlo as mc  # first: it exposes one XLA host device per core
+    from twsbr_jax.host import configure
 
+    configure()  # a fresh process of its own (see `measure`), before jax is imported
     import jax
-    from twsbr_jax.params import Params
-    from twsbr_jax.scenarios import scenario
+
+    from twsbr_jax import montecarlo as mc
+    from twsbr_jax.model.params import Params
+    from twsbr_jax.scenarios.named import scenario
 
     sc = scenario("setpoint", None, duration)
     exp = mc.make_experiment(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0)

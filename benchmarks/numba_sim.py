@@ -1,4 +1,4 @@
-"""The native-code baseline: the same closed loop as `twsbr_jax.rollout`, in numba, parallel
+"""The native-code baseline: the same closed loop as `twsbr_jax.sim.scan`, in numba, parallel
 over robots with `prange`.
 
 Same work as the JAX rollout of the benchmark (figure-eight reference, underactuated paper
@@ -508,7 +508,7 @@ def simulate_python(plants, nom, gains, x0, amp, period, dist, dt, steps, fall_a
 # --------------------------------------------------------------- from the library's objects
 def pack(plants, cp, reference, disturbance):
     """numpy arrays for `simulate` from a (batched) Params, ControllerParams, Figure8, Disturbance."""
-    from twsbr_jax.params import field_names
+    from twsbr_jax.model.params import field_names
 
     assert tuple(field_names()) == PARAM_FIELDS
     cols = [np.broadcast_to(np.asarray(getattr(plants, n), np.float64), np.shape(plants.body_mass)) for n in PARAM_FIELDS]

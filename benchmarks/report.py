@@ -1,6 +1,6 @@
 """Markdown table and plot from bench.json (no measurement here).
 
-    python -m benchmarks.report DIR     # DIR/bench.json -> DIR/bench.md, DIR/bench.png
+    python -m twsbr_jax.benchmarks.report DIR     # DIR/bench.json -> DIR/bench.md, DIR/bench.png
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ Headline figures (ARCHITECTURE.md keys), each {"value", "batch", "horizon_steps"
 "device", ...}:
 - jax_steps_per_second: forward robot-steps per second, float32, 4096 robots, figure eight,
   full simulator, all host devices (one per core), chunks of 512 robots per device.
-- numba_steps_per_second / python_steps_per_second: the same work (benchmarks.numba_sim).
+- numba_steps_per_second / python_steps_per_second: the same work (twsbr_jax.benchmarks.numba_sim).
 - grad_over_forward: value_and_grad of a tuning loss over the gains, time over the forward time.
 - compile_seconds: the slowest compile among the public entry points (each one in "details").
 """
@@ -21,7 +21,6 @@ import time
 
 import numpy as np
 
-import twsbr_jax  # noqa: F401  (before jax: one host device per core)
 import jax
 import jax.numpy as jnp
 
@@ -115,10 +114,7 @@ def numba_args(work: wl.Work):
 
 
 def initial_x0(work: wl.Work):
-    from twsbr_jax.rollout import cast_floats, initial_state
-
-    cp, ref = cast_floats((work.cp, work.reference), jnp.float64)
-    return np.array([float(v) for v in initial_state(work.cfg.controller, cp.nominal, ref, 0.0, jnp.float64)])
+    return np.array([float(v) for v in work.data(jnp.float64).x0])
 
 
 def numba_throughput(batch, steps, repeats) -> dict:
@@ -189,14 +185,13 @@ def sqrt_segment(steps: int) -> int:
 # ----------------------------------------------------------------------------- compile
 def compile_rollout(steps) -> float:
     """Trace + lower + compile of the jit boundary of `simulate` (one robot)."""
-    from twsbr_jax.rollout import _rollout_jit, cast_floats, initial_state
+    from twsbr_jax.sim.simulate import _rollout_jit
 
     work = wl.make_work(1, steps)
-    cp, ref, dist = cast_floats((work.cp, work.reference, work.disturbance), jnp.float32)
     plant = jax.tree.map(lambda a: jnp.asarray(a[0], jnp.float32), work.plants)
-    x0 = initial_state(work.cfg.controller, cp.nominal, ref, 0.0, jnp.float32)
+    data = work.data(jnp.float32)._replace(plant=plant)
     t0 = time.perf_counter()
-    _rollout_jit.lower(work.cfg, plant, cp, ref, dist, x0).compile()
+    _rollout_jit.lower(work.cfg, data).compile()
     return time.perf_counter() - t0
 
 

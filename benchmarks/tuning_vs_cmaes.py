@@ -39,12 +39,16 @@ import math
 import platform
 from pathlib import Path
 
-import twsbr_jax as tw  # noqa: F401  (sets XLA flags before jax)
+from twsbr_jax.host import configure
+
+configure()  # before jax is imported: this script is a process of its own
+
+import twsbr_jax as tw  # noqa: E402
 import jax
 import numpy as np
 
-from tuning.optimize import default_method, tune
-from tuning.problem import Problem, ProblemSpec
+from twsbr_jax.tuning.optimize import default_method, tune
+from twsbr_jax.tuning.problem import Problem, ProblemSpec
 
 
 def _curve(res):

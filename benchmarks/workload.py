@@ -18,8 +18,9 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
 import twsbr_jax as tw
-from twsbr_jax.disturbances import NAMED
-from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout
+from twsbr_jax.scenarios.disturbances import NAMED
+from twsbr_jax.sim.scan import rollout
+from twsbr_jax.sim.setup import RolloutConfig, SetupData, cast_floats, initial_state
 
 DT = 1e-3
 FRICTION = 1e-3
@@ -32,6 +33,12 @@ class Work(NamedTuple):
     cp: object  # ControllerParams (python floats)
     reference: object
     disturbance: object
+
+    def data(self, dtype) -> SetupData:
+        """The centre robot's SetupData in `dtype` (its plant is replaced by each robot's)."""
+        cp, ref, dist = cast_floats((self.cp, self.reference, self.disturbance), dtype)
+        x0 = initial_state(self.cfg, cp.nominal, ref, 0.0, dtype)
+        return SetupData(cp.nominal, cp.nominal, cp, ref, dist, x0)
 
 
 def make_work(batch: int, steps: int, seed: int = 0, checkpoint: int = 1) -> Work:
@@ -61,14 +68,12 @@ def jax_forward(work: Work, dtype, n_dev: int | None = None, chunk: int = 512):
     """(fn, args): fn(plants) -> (max position error, status) per robot, jitted; the batch
     split over `n_dev` host devices (shard_map) and, on each, into chunks (lax.map of vmap)."""
     n_dev = device_count() if n_dev is None else n_dev
-    cfg, cp = work.cfg, work.cp
-    cp_c, ref_c, dist_c = cast_floats((cp, work.reference, work.disturbance), dtype)
-    x0 = initial_state(cfg.controller, cp_c.nominal, ref_c, 0.0, dtype)
+    cfg, data = work.cfg, work.data(dtype)
     batch = work.plants.body_mass.shape[0]
     c, padded = chunk_for(batch, n_dev, chunk)
 
     def one(pl):
-        final, _ = rollout(cfg, pl, cp_c, ref_c, dist_c, x0)
+        final, _ = rollout(cfg, data._replace(plant=pl))
         return final.metrics.max_position_error, final.status
 
     def local(pls):
@@ -90,21 +95,20 @@ def jax_forward(work: Work, dtype, n_dev: int | None = None, chunk: int = 512):
 def tuning_loss(work: Work, dtype):
     """(loss(gains), gains): the mean over robots of the mean squared position error plus a
     small effort term, a function of the controller gains (what the tuner differentiates)."""
-    cfg, cp = work.cfg, work.cp
-    cp_c, ref_c, dist_c, plants = cast_floats((cp, work.reference, work.disturbance, work.plants), dtype)
-    x0 = initial_state(cfg.controller, cp_c.nominal, ref_c, 0.0, dtype)
+    cfg, data = work.cfg, work.data(dtype)
+    plants = cast_floats(work.plants, dtype)
 
     def loss(gains):
-        cpg = cp_c._replace(gains=gains)
+        cpg = data.controller._replace(gains=gains)
 
         def one(pl):
-            final, _ = rollout(cfg, pl, cpg, ref_c, dist_c, x0)
+            final, _ = rollout(cfg, data._replace(plant=pl, controller=cpg))
             m = final.metrics
             return m.sum_sq_position_error / cfg.steps + 1e-6 * m.sum_sq_effort / cfg.steps
 
         return jnp.mean(jax.vmap(one)(plants))
 
-    return loss, cp_c.gains
+    return loss, data.controller.gains
 
 
 def memory_bytes(compiled) -> float:

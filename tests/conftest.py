@@ -1,12 +1,32 @@
 """Test configuration.
 
-twsbr_jax is imported first so that it can expose one XLA host device per core (it must set
-XLA_FLAGS before jax is imported). float64 is enabled for the whole suite: tight tolerances need
-it, and every float32 path in the library casts its inputs explicitly, so float32 runs stay
-float32 (tests that check float32 pass dtype=jnp.float32).
+`twsbr_jax.configure()` runs first, before jax is imported, as the command line does: one XLA
+host device per usable core and the XLA:CPU settings. float64 is NOT switched on for the suite:
+the float32 paths are tested as shipped, and a test that needs float64 asks for it with the
+`x64` fixture (switched on for that test, off again after it).
 """
 
-import twsbr_jax  # noqa: F401  (before jax)
-import jax
+import twsbr_jax
 
-jax.config.update("jax_enable_x64", True)
+twsbr_jax.configure()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def x64():
+    """float64 for one test (tight tolerances, validation against independent derivations)."""
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", previous)
+
+
+@pytest.fixture(scope="module")
+def x64_module():
+    """float64 for a module-scoped fixture's lifetime (its objects are built and used in float64)."""
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", previous)

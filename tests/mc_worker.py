@@ -21,9 +21,13 @@ ap.add_argument("--num-processes", type=int, default=1)
 ap.add_argument("--process-id", type=int, default=0)
 args = ap.parse_args()
 
-# Before jax is imported: the device count of this process.
-os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
+# Before jax is imported: the device count of this process (the parent's flags are inherited
+# through XLA_FLAGS, so they are replaced, not added to).
+os.environ.pop("XLA_FLAGS", None)
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from twsbr_jax.host import configure  # noqa: E402
+
+configure(devices=args.devices)
 
 import numpy as np  # noqa: E402
 

@@ -12,10 +12,11 @@ import jax
 import jax.numpy as jnp
 
 import twsbr_jax as tw
-from twsbr_jax.disturbances import Disturbance
-from twsbr_jax.rollout import Metrics, RolloutConfig, cast_floats, initial_state, rollout
+from twsbr_jax.scenarios.disturbances import Disturbance
+from twsbr_jax.sim.scan import Metrics, rollout
+from twsbr_jax.sim.setup import RolloutConfig, SetupData, cast_floats, initial_state
 
-ns = pytest.importorskip("benchmarks.numba_sim")
+ns = pytest.importorskip("twsbr_jax.benchmarks.numba_sim")
 numba = pytest.importorskip("numba")
 
 
@@ -34,11 +35,12 @@ def _case(batch=5, steps=400):
     return cfg, plants, cp, ref, dist
 
 
-def test_numba_matches_jax_rollout_float64():
+def test_numba_matches_jax_rollout_float64(x64):
     cfg, plants, cp, ref, dist = _case()
     cp64, ref64, dist64, pl64 = cast_floats((cp, ref, dist, plants), jnp.float64)
-    x0 = initial_state(cfg.controller, cp64.nominal, ref64, 0.02, jnp.float64)
-    final = jax.jit(jax.vmap(lambda pl: rollout(cfg, pl, cp64, ref64, dist64, x0)[0]))(pl64)
+    x0 = initial_state(cfg, cp64.nominal, ref64, 0.02, jnp.float64)
+    data = SetupData(cp64.nominal, cp64.nominal, cp64, ref64, dist64, x0)
+    final = jax.jit(jax.vmap(lambda pl: rollout(cfg, data._replace(plant=pl))[0]))(pl64)
     pl, nom, gains, amp, per, d = ns.pack(plants, cp, ref, dist)
     x0n = np.array([float(v) for v in x0])
     st, status, met = ns.simulate(pl, nom, gains, x0n, amp, per, d, cfg.dt, cfg.steps, cfg.fall_angle, cfg.settle_time)
@@ -56,8 +58,8 @@ def test_numba_matches_jax_rollout_float64():
     np.testing.assert_allclose(mp, m1, rtol=1e-12, atol=1e-14)
 
 
-def test_numba_reference_table_matches_jax_reference():
-    from twsbr_jax.rollout import reference_sample
+def test_numba_reference_table_matches_jax_reference(x64):
+    from twsbr_jax.sim.reference_table import reference_sample
 
     cfg, plants, cp, ref, dist = _case()
     cp64, ref64 = cast_floats((cp, ref), jnp.float64)
@@ -65,7 +67,7 @@ def test_numba_reference_table_matches_jax_reference():
     tab = ns.reference_table(amp, per, nom, 1e-3, 3000)
     for k in (0, 777, 2500, 3000):
         t = jnp.asarray(k * 1e-3, jnp.float64)
-        r = reference_sample(cfg.controller, cp64.nominal, ref64, t, (t * 0, t * 0, t * 0))
+        r = reference_sample(cfg, cp64.nominal, ref64, t, (t * 0, t * 0, t * 0))
         got = tab[k]
         want = [r.theta, r.omega, r.omega_dot, None, r.v, r.v_dot, r.alpha, r.alpha_dot, r.alpha_ddot]
         for i, w in enumerate(want):
@@ -73,7 +75,7 @@ def test_numba_reference_table_matches_jax_reference():
                 np.testing.assert_allclose(got[i], float(w), rtol=1e-9, atol=1e-12)
 
 
-def test_checkpointed_rollout_same_forward_and_gradient():
+def test_checkpointed_rollout_same_forward_and_gradient(x64):
     from benchmarks import workload as wl
 
     outs = []
@@ -89,7 +91,7 @@ def test_checkpointed_rollout_same_forward_and_gradient():
         RolloutConfig(steps=10, checkpoint=-1)
 
 
-def test_bench_pieces_and_report_smoke(tmp_path):
+def test_bench_pieces_and_report_smoke(x64, tmp_path):
     from benchmarks import report, suite
 
     jx = suite.jax_throughput(4, 20, jnp.float32, repeats=1)
@@ -139,7 +141,7 @@ def test_bench_pieces_and_report_smoke(tmp_path):
 def test_bench_without_numba_exits_2_before_any_work(tmp_path, monkeypatch, capsys):
     import importlib.util
 
-    from twsbr_jax import cli
+    from twsbr_jax.cli import options as cli
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))

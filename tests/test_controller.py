@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tw
-from twsbr_jax.references import min_jerk
+from twsbr_jax.scenarios.references import min_jerk
 
 
 def _lyapunov(p_nominal, traj, gains, dt):
@@ -39,7 +39,7 @@ def _fa_run(plant, nominal, switching, dt):
     return _lyapunov(nominal, res.trajectory, tw.Gains.default(nominal), dt)
 
 
-def test_lyapunov_function_never_increases_in_fully_actuated_mode():
+def test_lyapunov_function_never_increases_in_fully_actuated_mode(x64):
     p = tw.Params.paper()
     # Boundary-layer switching: V_dot = -r^T Kp r - sum Kr r sat(r/phi) <= 0 holds exactly,
     # so the sampled loop may only add rounding.
@@ -53,7 +53,7 @@ def test_lyapunov_function_never_increases_in_fully_actuated_mode():
     assert rises[0] > 1.5 * rises[1] > 2.25 * rises[2]
 
 
-def test_lyapunov_check_detects_model_error():
+def test_lyapunov_check_detects_model_error(x64):
     # Negative control: a plant 30 % off the nominal model breaks V_dot <= 0 visibly, so the
     # check above is able to fail.
     nominal = tw.Params.paper()
@@ -109,14 +109,14 @@ def test_figure_eight_with_and_without_lean_feedforward():
 
 def test_lqr_baseline_balances():
     p = tw.Params.paper()
-    m = tw.simulate(p, tw.SetPoint(heading=1.0, distance=0.5), kind="lqr", alpha0=0.1, duration=15.0, save_every=0).metrics
+    m = tw.simulate(p, tw.SetPoint(heading=1.0, distance=0.5), controller="lqr", alpha0=0.1, duration=15.0, save_every=0).metrics
     assert int(m["status"]) == tw.OK
     assert abs(float(m["final_distance_error_m"])) < 0.01
     assert abs(float(m["final_tilt_rad"])) < 0.01
 
 
-def test_switching_functions():
-    from twsbr_jax.controller import switch
+def test_switching_functions(x64):
+    from twsbr_jax.control.paper import switch
 
     r = jnp.array([-1.0, -0.01, 0.0, 0.02, 1.0])
     np.testing.assert_allclose(switch("sign", r, 0.05), [-1, -1, 0, 1, 1])
@@ -124,7 +124,7 @@ def test_switching_functions():
     np.testing.assert_allclose(switch("tanh", r, 0.05), np.tanh(np.asarray(r) / 0.05))
 
 
-def test_references():
+def test_references(x64):
     assert float(min_jerk(0.0)) == 0.0 and float(min_jerk(1.0)) == 1.0 and float(min_jerk(2.0)) == 1.0
     f8 = tw.Figure8(amplitude=1.0, period=20.0)
     th0, v0 = f8.flat(0.0)
@@ -155,7 +155,7 @@ def test_lean_angle_balances_the_unactuated_combination():
     assert alpha > 0  # accelerating forward means leaning forward
 
 
-def test_lean_angle_derivatives_match_finite_differences():
+def test_lean_angle_derivatives_match_finite_differences(x64):
     """lean_angle differentiates by the implicit function theorem (custom_jvp): its first and
     second derivatives in accel and omega, and its derivative in a model parameter, against
     central differences of the Newton solution itself (float64, conftest)."""
@@ -189,7 +189,7 @@ def test_infeasible_tilt_reference_is_rejected_in_underactuated_mode():
 
 def test_disturbances_are_applied_and_noise_is_seeded():
     p = tw.Params.paper()
-    from twsbr_jax.disturbances import named
+    from twsbr_jax.scenarios.disturbances import named
 
     clean = tw.simulate(p, tw.SetPoint(), duration=4.0, save_every=0).metrics
     push = tw.simulate(p, tw.SetPoint(), duration=4.0, save_every=0, disturbance=named("push")).metrics
@@ -298,22 +298,20 @@ def test_cli_simulate_writes_results(tmp_path):
 def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
     # Zero position error used to give sqrt'(0) = inf -> NaN gradients (float32 Monte Carlo
     # sensitivities). At rest on a set-point the error stays exactly 0 at every step.
-    from twsbr_jax.disturbances import Disturbance
-    from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout, summarize
+    from twsbr_jax.sim.scan import rollout, summarize
 
     p = tw.Params.paper()
-    ccfg, cp = tw.make_controller(p)
-    cfg = RolloutConfig(steps=300, controller=ccfg)
 
     def grad_of_error(ref):
-        cp32, ref32, d32, p32 = cast_floats((cp, ref, Disturbance(), p), jnp.float32)
-        x0 = initial_state(ccfg, cp32.nominal, ref32, 0.0, jnp.float32)
+        setup = tw.make_setup(p, ref, duration=0.3, dtype=jnp.float32)
+        cfg, data = setup.config, setup.data
+        p32 = data.plant
 
         def metric(mass):
             fields = {n: getattr(p32, n) for n in tw.field_names()}
             plant = tw.unchecked(**{**fields, "body_mass": mass}, body_reaction=p.body_reaction)
-            final, _ = rollout(cfg, plant, cp32, ref32, d32, x0)
-            m = summarize(cfg, ref32, final)
+            final, _ = rollout(cfg, data._replace(plant=plant))
+            m = summarize(cfg, data.reference, final)
             return m["rms_position_error_m"] + m["max_position_error_m"]
 
         return float(jax.jit(jax.grad(metric))(jnp.float32(2.6)))
@@ -323,25 +321,26 @@ def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
     assert np.isfinite(g) and g != 0.0
 
 
-def test_vmap_of_grad_equals_a_loop_of_grads():
+def test_vmap_of_grad_equals_a_loop_of_grads(x64):
     # The rollout copies the gains per robot so that reverse mode accumulates their cotangents
     # inside the loop (rollout.py); batching must not change any robot's gradient. Four robots
     # (two of them saturating their torque), gradients w.r.t. the gains and the body mass.
-    from twsbr_jax.disturbances import NAMED
-    from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout
+    from twsbr_jax.scenarios.disturbances import NAMED
+    from twsbr_jax.sim.scan import rollout
+    from twsbr_jax.sim.setup import cast_floats
 
     p = tw.Params.paper(motor_friction=1e-3, torque_limit=20.0)
-    ccfg, cp = tw.make_controller(p)
-    cfg = RolloutConfig(steps=300, controller=ccfg)
-    cp64, ref, dist = cast_floats((cp, tw.Figure8(amplitude=1.0, period=20.0), NAMED["sine"]), jnp.float64)
-    x0 = initial_state(ccfg, cp64.nominal, ref, 0.0, jnp.float64)
+    setup = tw.make_setup(p, tw.Figure8(amplitude=1.0, period=20.0), disturbance=NAMED["sine"], duration=0.3,
+                          dtype=jnp.float64)
+    cfg, data = setup.config, setup.data
+    cp64 = data.controller
     rng = np.random.default_rng(3)
     fields = {n: float(getattr(p, n)) * (1 + 0.2 * rng.uniform(-1, 1, 4)) for n in tw.field_names()}
     fields["torque_limit"] = np.array([20.0, 0.8, 20.0, 1.5])
     plants = cast_floats(tw.unchecked(**fields, body_reaction=True), jnp.float64)
 
     def loss(gains, mass, plant):
-        final, _ = rollout(cfg, plant.replace(body_mass=mass), cp64._replace(gains=gains), ref, dist, x0)
+        final, _ = rollout(cfg, data._replace(plant=plant.replace(body_mass=mass), controller=cp64._replace(gains=gains)))
         m = final.metrics
         return (m.sum_sq_position_error + 1e-3 * m.sum_sq_effort + m.torque_variation) / cfg.steps
 

@@ -9,15 +9,18 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tw
-from twsbr_jax import dynamics as dyn
-from twsbr_jax.params import _NON_NEGATIVE as NON_NEGATIVE_FIELDS
+from twsbr_jax.model import dynamics as dyn
+from twsbr_jax.model.params import _NON_NEGATIVE as NON_NEGATIVE_FIELDS
+
+# A validation module: the model against independent derivations, to float64 rounding.
+pytestmark = pytest.mark.usefixtures("x64")
 
 
 # ----------------------------------------------------------------- independent derivation
 def _full_lagrangian_accel(p: tw.Params, zeta, zeta_d, u, d):
     """zeta_dd from the Lagrangian in the six full coordinates q = (x, y, theta, alpha, phiR,
     phiL), by automatic differentiation, projected onto the rolling / no-side-slip constraints
-    with q_dot = S(q) zeta_d (MODEL.md, last section). Shares no code with twsbr_jax.dynamics."""
+    with q_dot = S(q) zeta_d (MODEL.md, last section). Shares no code with twsbr_jax.model.dynamics."""
     M, m, r, l = p.body_mass, p.wheel_mass, p.wheel_radius, p.com_height
     b, g = p.track / 2, p.gravity
 
@@ -298,19 +301,17 @@ def test_fall_reports_fell_with_a_finite_trajectory():
 def test_non_finite_gain_is_reported_and_never_poisons_the_batch():
     """A robot whose (traced, unvalidated) gain is NaN ends NONFINITE with finite metrics; the
     other robot of the batch runs exactly as it does alone."""
-    from twsbr_jax.rollout import RolloutConfig, cast_floats, initial_state, rollout
+    from twsbr_jax.sim.scan import rollout
 
     p = tw.Params.paper()
-    ccfg, cp = tw.make_controller(p)
-    cfg = RolloutConfig(steps=300, controller=ccfg)
-    ref = tw.Figure8()
-    cp, ref, dist = cast_floats((cp, ref, tw.Disturbance()), jnp.float64)
-    x0 = initial_state(ccfg, cp.nominal, ref, 0.0, jnp.float64)
+    setup = tw.make_setup(p, tw.Figure8(), duration=0.3, dtype=jnp.float64)
+    cfg, data = setup.config, setup.data
+    cp = data.controller
     bad = cp.gains.kp[0] * jnp.array([1.0, jnp.nan])
 
     def run(kp0):
         g = cp.gains.replace(kp=(kp0, *cp.gains.kp[1:]))  # traced under vmap: not validated
-        return rollout(cfg, p, cp._replace(gains=g), ref, dist, x0)[0]
+        return rollout(cfg, data._replace(controller=cp._replace(gains=g)))[0]
 
     both = jax.vmap(run)(bad)
     alone = run(cp.gains.kp[0])

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from twsbr_jax import montecarlo as mc
-from twsbr_jax import uncertainty as unc
-from twsbr_jax.cli import main
-from twsbr_jax.params import Params, field_names, validity_mask
-from twsbr_jax.rollout import FELL, INVALID, OK
+from twsbr_jax.montecarlo import uncertainty as unc
+from twsbr_jax.cli.main import main
+from twsbr_jax.model.params import Params, field_names, validity_mask
+from twsbr_jax.sim.scan import FELL, INVALID, OK
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tests_mc_setup import experiment  # noqa: E402
@@ -148,7 +148,7 @@ def _no_nan(obj, where="summary"):
         assert math.isfinite(obj), where
 
 
-def test_poisoned_samples_are_contained_and_excluded(exp, sweeps):
+def test_poisoned_samples_are_contained_and_excluded(x64, exp, sweeps):
     clean = sweeps["c64"].samples
     poison = {5: {"body_mass": float("nan")}, 9: {"wheel_mass": -0.3}}
     r = mc.run_sweep(exp, 64, SEED, chunk=64, overrides=poison)
@@ -200,7 +200,7 @@ def test_sweep_compiles_once(monkeypatch):
     assert not np.array_equal(r.samples["body_mass"], r2.samples["body_mass"])
 
 
-def test_cli_summary_equals_numpy_on_samples_npz_and_replay(tmp_path, exp, sweeps, capsys):
+def test_cli_summary_equals_numpy_on_samples_npz_and_replay(x64, tmp_path, exp, sweeps, capsys):
     out = tmp_path / "mc"
     args = ["montecarlo", "--scenario", "setpoint", "--duration", "1", "--samples", "64", "--seed", str(SEED),
             "--chunk", "64", "--out", str(out), "--bands", "8", "--grad-samples", "4", "--no-progress"]
@@ -254,7 +254,7 @@ def test_cli_summary_equals_numpy_on_samples_npz_and_replay(tmp_path, exp, sweep
     assert tr["state"].shape[1] == 8 and tr["t"].size == tr["state"].shape[0]
 
 
-def test_gradient_matches_central_differences_and_reverse_mode():
+def test_gradient_matches_central_differences_and_reverse_mode(x64):
     """d rms_position_error / d p by jax.jacfwd through the simulator vs central differences
     of the sweep itself (float64, forced values through the override table), and vs jax.grad."""
     e = experiment(0.3, dtype=jnp.float64)
@@ -387,7 +387,7 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
     assert len(err.splitlines()) == 1 and needle in err, err
 
 
-def test_a_sample_is_the_same_robot_in_float32_and_float64():
+def test_a_sample_is_the_same_robot_in_float32_and_float64(x64):
     """A float32 study's sample i replayed or validated in float64 is the same robot (and sees
     the same measurement noise), to float32 rounding of its draws: jax.random's float64 draws use
     other bits of the key, so every draw is made in float32."""
@@ -404,8 +404,8 @@ def test_a_sample_is_the_same_robot_in_float32_and_float64():
             np.testing.assert_allclose(d64[k], d32[k], rtol=4e-7, atol=1e-30, err_msg=k)
         else:
             np.testing.assert_array_equal(d64[k], d32[k], err_msg=k)
-    from twsbr_jax.disturbances import Disturbance
-    from twsbr_jax.integrators import State
+    from twsbr_jax.scenarios.disturbances import Disturbance
+    from twsbr_jax.model.integrators import State
 
     dist = Disturbance(noise_std=(0.01,) * 8, noise_seed=7)
     m32 = dist.measure(State(*([jnp.zeros((), jnp.float32)] * 8)), 3)

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tw
-from twsbr_jax.cli import TUNED_GAINS
-from twsbr_jax.scenarios import scenario
-from tuning.loss import cvar_exact, cvar_smooth
-from tuning.optimize import tune
-from tuning.params import GainMap
-from tuning.problem import Problem, ProblemSpec
+from twsbr_jax.cli.options import TUNED_GAINS
+from twsbr_jax.scenarios.named import scenario
+from twsbr_jax.tuning.loss import cvar_exact, cvar_smooth
+from twsbr_jax.tuning.optimize import tune
+from twsbr_jax.tuning.params import GainMap
+from twsbr_jax.tuning.problem import Problem, ProblemSpec
 
 PAPER = tw.Params.paper()
 
@@ -49,7 +49,7 @@ def test_parameterization_keeps_stability_conditions():
 
 
 @pytest.mark.parametrize("mode", ["underactuated", "fully-actuated"])
-def test_named_gains_round_trip(mode):
+def test_named_gains_round_trip(x64, mode):
     """history.json's named gains give back the gains they came from (benchmarks re-evaluate
     them in float64), untuned entries from g0."""
     g0 = tw.Gains.default(PAPER)
@@ -61,7 +61,7 @@ def test_named_gains_round_trip(mode):
         np.testing.assert_allclose(back[k], ref[k], rtol=1e-12)
 
 
-def test_cvar_helpers():
+def test_cvar_helpers(x64):
     x = jnp.arange(1.0, 101.0)
     # mean of the worst 10 of 1..100 is 95.5; the RU estimator at the empirical quantile
     # (90.1 by linear interpolation) gives 90.1 + (0.9 + ... + 9.9) / 100 / 0.1 = 95.5 too
@@ -94,7 +94,7 @@ def test_shipped_gains_record_their_command():
 
 
 @pytest.mark.parametrize("switching", ["sat", "tanh"])
-def test_shipped_gains_meet_paper_claim(switching):
+def test_shipped_gains_meet_paper_claim(x64, switching):
     """Paper figure eight, nominal plant, 1 ms: max position error after 5 s <= 2 mm (the
     paper's claim), with the switching function used for tuning (tanh) and the default (sat)."""
     gains, _ = _tuned()
@@ -105,7 +105,7 @@ def test_shipped_gains_meet_paper_claim(switching):
     assert float(res.metrics["max_position_error_after_settle_m"]) <= 2e-3
 
 
-def test_shipped_gains_cost_ten_times_below_default():
+def test_shipped_gains_cost_ten_times_below_default(x64):
     """The tuning loss (default weights, full 40 s horizon, 1 ms, float64) of the shipped gains
     is at least 10x below that of the default gains."""
     gains, meta = _tuned()
@@ -118,7 +118,7 @@ def test_shipped_gains_cost_ten_times_below_default():
 
 # ------------------------------------------------------------------ short-horizon problems
 @pytest.fixture(scope="module")
-def short_problem():
+def short_problem(x64_module):
     """Nominal paper figure eight, first 1.5 s, float64."""
     return Problem(ProblemSpec(objective="nominal", dtype="float64", duration=1.5))
 
@@ -156,7 +156,7 @@ def _falling_problem(objective="nominal", **kw):
 
 
 @pytest.fixture(scope="module")
-def falling_problem():
+def falling_problem(x64_module):
     return _falling_problem()
 
 
@@ -186,7 +186,7 @@ def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     assert 0 < float(g.c) < float(tw.critical_c(pr.nominal))
 
 
-def test_lm_runs_a_float32_problem_beside_float64():
+def test_lm_runs_a_float32_problem_beside_float64(x64):
     """A float32 problem with float64 enabled (a float64 nominal tuning and a float32 robust one
     in one process, as in benchmarks/tuning_vs_cmaes.py): optimistix made LM's trust-region state
     float64, and LM then failed on mixed dtypes (the benchmark ran every method this way)."""
@@ -197,7 +197,7 @@ def test_lm_runs_a_float32_problem_beside_float64():
     assert math.isfinite(res["best_val"]) and res["best_val"] <= res["history"][0]["val"]
 
 
-def test_default_dtype_follows_the_objective():
+def test_default_dtype_follows_the_objective(x64):
     """float64 for one robot (float32 rounding is as large as the last improvements), float32
     for the robust objectives; an explicit dtype wins; a bad one is named."""
     assert ProblemSpec(objective="nominal").dtype == "float64"
@@ -242,12 +242,12 @@ def test_box_residuals_are_the_residuals_of_the_box_point(short_problem):
     np.testing.assert_allclose(pr.gmap.box_point(ze), edge, rtol=1e-8)
 
 
-def test_compressed_least_squares_is_the_same_problem():
+def test_compressed_least_squares_is_the_same_problem(x64):
     """What scipy's TRF is given instead of (r, J): n + 1 residuals with the same sum of squares,
     the same gradient and the same Gauss-Newton model |K p + f|^2 = |J p + r|^2, also when J has
     a zero column and columns scaled over 10 decades (as the tuning Jacobians are). rtol 1e-10:
     float64, the model's value is carried by its large directions."""
-    from tuning.optimize import compress_least_squares
+    from twsbr_jax.tuning.optimize import compress_least_squares
 
     rng = np.random.default_rng(3)
     jac = rng.normal(size=(3000, 11)) * np.logspace(0, -10, 11)
@@ -265,7 +265,7 @@ def test_trf_reports_loss_and_gradient_as_lm_does(short_problem):
     """TRF's per-iteration loss is sum(rho^2) / scale^2 and its gradient norm |d sum(rho^2)/dz|
     / scale^2 at the point it reports, in the units of LM's, and a converged run ends without a
     repeated last record."""
-    from tuning.optimize import TRF
+    from twsbr_jax.tuning.optimize import TRF
 
     pr = short_problem
     m = TRF(pr)
@@ -307,7 +307,7 @@ def test_trf_resume_restarts_from_the_checkpointed_point(short_problem, tmp_path
 def test_solver_thread_steps_stops_and_surfaces_errors():
     """The worker thread that lets scipy own its loop: one iteration per next(), close() ends a
     solve that is still running, and an exception in the solver reaches the caller."""
-    from tuning.optimize import _SolverThread
+    from twsbr_jax.tuning.optimize import _SolverThread
 
     seen = []
 
@@ -334,7 +334,7 @@ def test_solver_thread_steps_stops_and_surfaces_errors():
         _SolverThread(broken).next()
 
 
-def test_cvar_objective_and_heldout_batch_are_disjoint():
+def test_cvar_objective_and_heldout_batch_are_disjoint(x64):
     pr = Problem(ProblemSpec(objective="cvar", samples=4, val_samples=3, dtype="float64", duration=0.5, save_every=5))
     tr, va = pr.train_plants.body_mass, pr.val_plants.body_mass
     assert tr.shape == (4,) and va.shape == (3,)
@@ -347,7 +347,7 @@ def test_cvar_objective_and_heldout_batch_are_disjoint():
     np.testing.assert_allclose(float(jnp.sum(r**2)), float(pr.loss_value(z)), rtol=0.05)
 
 
-def test_robots_split_over_devices_give_the_same_objective_gradient_and_residuals():
+def test_robots_split_over_devices_give_the_same_objective_gradient_and_residuals(x64):
     """The robot batch is split over the local devices (padded when uneven: 5 robots on 2
     devices): value, gradient, residuals and per-robot evaluation equal the one-device run up to
     float64 summation order."""
@@ -368,7 +368,7 @@ def test_robots_split_over_devices_give_the_same_objective_gradient_and_residual
     np.testing.assert_array_equal(e2.status, e1.status)
 
 
-def test_nominal_robot_splits_jacobian_tangents_and_population_over_devices():
+def test_nominal_robot_splits_jacobian_tangents_and_population_over_devices(x64):
     """One robot cannot be split over the devices: TRF's Jacobian tangents and CMA-ES's
     population are, padded when uneven (11 tangents, 5 gain vectors on 2 devices). The same
     operations per tangent and per vector, so equal to the one-device run up to rounding."""
@@ -389,8 +389,8 @@ def test_nominal_robot_splits_jacobian_tangents_and_population_over_devices():
     np.testing.assert_allclose(np.asarray(p2), np.asarray(p1), rtol=1e-12)
 
 
-def test_corner_robots_in_the_training_batch():
-    from tuning.sampling import plackett_burman_12
+def test_corner_robots_in_the_training_batch(x64):
+    from twsbr_jax.tuning.sampling import plackett_burman_12
 
     pb = plackett_burman_12()
     np.testing.assert_array_equal(pb.T @ pb, 12 * np.eye(11))  # balanced, orthogonal columns
@@ -412,8 +412,8 @@ def test_corner_robots_in_the_training_batch():
 
 
 @pytest.mark.slow
-def test_cli_tune_writes_outputs(tmp_path):
-    from twsbr_jax.cli import main
+def test_cli_tune_writes_outputs(x64, tmp_path):
+    from twsbr_jax.cli.main import main
 
     out = tmp_path / "t"
     rc = main(["tune", "--scenario", "figure8", "--duration", "6", "--iterations", "2", "--out", str(out),

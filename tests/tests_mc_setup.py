@@ -1,8 +1,8 @@
 """The small experiment shared by test_montecarlo.py and its subprocess helper (mc_worker.py)."""
 
 from twsbr_jax import montecarlo as mc
-from twsbr_jax.params import Params
-from twsbr_jax.scenarios import scenario
+from twsbr_jax.model.params import Params
+from twsbr_jax.scenarios.named import scenario
 
 
 def experiment(duration: float = 1.0, **kw):

@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from twsbr_jax.cli import UserError, add_common, build_setup, positive_int
+from twsbr_jax.cli.options import UserError, add_common, build_setup, positive_int, setup_options
 
 
 def _fraction(text: str) -> float:
@@ -75,22 +75,17 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
-def _simulate(setup, gains, duration, dt, switching):
-    import jax.numpy as jnp
+def _simulate(args, opts, gains, switching):
+    from twsbr_jax.sim.simulate import simulate
 
-    import twsbr_jax as tw
-
-    return tw.simulate(setup.plant, setup.scenario.reference, nominal=setup.nominal, gains=gains,
-                       mode=setup.mode, switching=switching, lean_feedforward=setup.lean_feedforward,
-                       duration=duration, dt=dt, save_every=10, alpha0=setup.scenario.alpha0,
-                       dtype=jnp.float64 if setup.dtype == jnp.float64 else jnp.float32)
+    return simulate(build_setup(args, opts, gains=gains, switching=switching, save_every=10))
 
 
 def run(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from twsbr_jax.controller import save_gains
+    from twsbr_jax.control.gains import save_gains
     from twsbr_jax.io import write_json_atomic
 
     from . import plots
@@ -105,12 +100,13 @@ def run(args) -> int:
     from .problem import resolve_dtype
 
     args.dtype = resolve_dtype(args.objective, args.dtype)
-    setup = build_setup(args)
+    opts = setup_options(args)
+    scen = opts["scenario"]
     out = Path(args.out)
     if sys.argv[1:2] == ["tune"]:
         command = "twsbr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     else:  # called as a function (tests): no command line to record
-        command = "twsbr tune (called from Python: twsbr_jax.cli.main)"
+        command = "twsbr tune (called from Python: twsbr_jax.cli.main.main)"
 
     if args.corners is None:
         args.corners = 0 if args.objective == "nominal" else min(12, args.samples)
@@ -118,16 +114,15 @@ def run(args) -> int:
         spec = ProblemSpec(
             scenario=args.scenario, preset=args.preset, objective=args.objective, samples=args.samples,
             val_samples=args.val_samples, corners=args.corners, uncertainty=args.uncertainty, seed=args.seed,
-            cvar_level=args.cvar_level, duration=setup.scenario.duration, dt=args.dt,
+            cvar_level=args.cvar_level, duration=scen.duration, dt=args.dt,
             save_every=args.save_every, mode=args.mode, switching=args.switching,
-            lean_feedforward=setup.lean_feedforward, dtype=args.dtype,
+            lean_feedforward=not args.no_lean_feedforward, dtype=args.dtype,
         )
-        problem = Problem(spec, g0=setup.gains, nominal=setup.nominal, reference=setup.scenario.reference,
-                          duration=setup.scenario.duration, plant=setup.plant, disturbance=setup.disturbance)
+        problem = Problem(spec, build_setup(args, opts))
     except ValueError as e:
         raise UserError(str(e)) from None
     if problem.steps < 10 * args.save_every:
-        raise UserError(f"--duration {setup.scenario.duration} s is too short for tuning at --dt {args.dt}")
+        raise UserError(f"--duration {scen.duration} s is too short for tuning at --dt {args.dt}")
     if args.resume and not (out / "checkpoint.pkl").exists():
         raise UserError(f"--resume: no checkpoint in {out}")
 
@@ -172,8 +167,7 @@ def run(args) -> int:
     # tuning switching function and with the default `sat`.
     sims = {}
     for sw in dict.fromkeys([args.switching, "sat"]):
-        sims[sw] = (_simulate(setup, setup.gains, setup.scenario.duration, args.dt, sw),
-                    _simulate(setup, gains, setup.scenario.duration, args.dt, sw))
+        sims[sw] = (_simulate(args, opts, opts["gains"], sw), _simulate(args, opts, gains, sw))
         summary[f"plant_{sw}"] = {
             "start_max_error_after_settle_m": float(sims[sw][0].metrics["max_position_error_after_settle_m"]),
             "tuned_max_error_after_settle_m": float(sims[sw][1].metrics["max_position_error_after_settle_m"]),
@@ -196,7 +190,7 @@ def run(args) -> int:
         "cvar_level": args.cvar_level,
         "sampler": sampler_name(),
         "loss_weights": problem.spec.weights.to_dict(),
-        "start_gains": setup.gains.to_dict(),
+        "start_gains": opts["gains"].to_dict(),
         "summary": summary,
     }
     save_gains(out / "gains.json", gains, **meta)

@@ -35,7 +35,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from twsbr_jax.rollout import safe_sqrt
+from twsbr_jax.sim.scan import safe_sqrt
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,9 +76,9 @@ def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: f
     same quantities as the streaming means, sampled every save_every steps. The total variation
     is not a sum of squares; it enters as one residual sqrt(w_tv TV / T).
     """
-    st, ref, u = records["state"], records["ref"], records["u"]
+    st, ref, u = records.state, records.reference, records.command
     n = st.X.shape[-1]
-    x_d, y_d, th_d, _, al_d = ref
+    x_d, y_d, th_d, al_d = ref.X, ref.Y, ref.theta, ref.alpha
     sc = lambda wi: jnp.sqrt(wi / n)  # noqa: E731
     parts = [
         sc(w.position) * (st.X - x_d),

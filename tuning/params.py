@@ -147,3 +147,51 @@ class GainMap:
             vecs[k] = tuple(vals)
         return tw.Gains.from_dict(tw.Gains(lam=lam, c=c, kp=vecs["kp"], ki=vecs["ki"], kr=vecs["kr"],
                                            phi=named["phi"]).to_dict())
+
+
+class PytreeMap:
+    """z <-> the params pytree of any controller: every positive floating leaf is tuned on a log
+    scale inside the same smooth box as GainMap (leaf = leaf0 exp(Z_MAX tanh(z / Z_MAX)), so
+    within a factor e^3 of its start value and never of the other sign); other leaves (zero,
+    negative, integer) stay at their start values. Names are the leaves' pytree paths."""
+
+    def __init__(self, params0):
+        leaves, self.treedef = jax.tree_util.tree_flatten_with_path(params0)
+        self.paths = [jax.tree_util.keystr(p) for p, _ in leaves]
+        self.values0 = [np.asarray(v) for _, v in leaves]
+        self.tuned = [i for i, v in enumerate(self.values0)
+                      if np.issubdtype(v.dtype, np.floating) and v.ndim == 0 and float(v) > 0]
+        if not self.tuned:
+            raise ValueError("the controller params have no positive scalar float leaf to tune")
+        self.names = tuple(self.paths[i].lstrip(".") for i in self.tuned)
+        self.start = jax.tree_util.tree_unflatten(self.treedef, [float(v) if v.ndim == 0 else v for v in self.values0])
+
+    @property
+    def size(self) -> int:
+        return len(self.tuned)
+
+    def decode(self, z):
+        return self.decode_box(Z_MAX * jnp.tanh(jnp.asarray(z) / Z_MAX))
+
+    def decode_box(self, u):
+        u = jnp.asarray(u)
+        vals = [jnp.asarray(v, u.dtype) if np.issubdtype(v.dtype, np.floating) else v for v in self.values0]
+        for k, i in enumerate(self.tuned):
+            vals[i] = float(self.values0[i]) * jnp.exp(u[k])
+        return jax.tree_util.tree_unflatten(self.treedef, vals)
+
+    box_point = staticmethod(GainMap.box_point)
+    from_box = staticmethod(GainMap.from_box)
+
+    def encode(self, params) -> np.ndarray:
+        leaves = jax.tree_util.tree_leaves(params)
+        return self.from_box([math.log(float(leaves[i]) / float(self.values0[i])) for i in self.tuned])
+
+    def gains(self, z):
+        """Concrete params (Python floats for the scalars) of a concrete z."""
+        return jax.tree.map(lambda v: float(np.asarray(v)) if np.ndim(v) == 0 else np.asarray(v),
+                            self.decode(jnp.asarray(np.asarray(z, dtype=float))))
+
+    def named(self, z) -> dict:
+        leaves = jax.tree_util.tree_leaves(self.decode(jnp.asarray(np.asarray(z, dtype=float))))
+        return {n: float(np.asarray(leaves[i])) for n, i in zip(self.names, self.tuned)}

@@ -24,10 +24,11 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 import twsbr_jax as tw
-from twsbr_jax.rollout import cast_floats, initial_state
+from twsbr_jax.sim.scan import rollout
+from twsbr_jax.sim.setup import Setup, cast_floats, make_setup
 
 from .loss import LossWeights, cvar_exact, cvar_smooth, cvar_terms, robot_loss, robot_residuals
-from .params import GainMap
+from .params import GainMap, PytreeMap
 from .sampling import VALIDATION_OFFSET, corner_plants, sample_plants
 
 OBJECTIVES = ("nominal", "mean", "cvar")
@@ -108,6 +109,7 @@ def resolve_dtype(objective: str, dtype: str | None) -> str:
     (benchmarks/tuning_vs_cmaes.py, near the optimum): more than the last improvements an
     optimiser is after, which it then chases in noise. The robust objectives keep
     float32, 2.1-2.3x faster over batches of 256 robots and more: pass float64 to validate them.
+    A float64 problem needs jax_enable_x64 (the command line sets it; a library caller must).
     """
     if dtype is not None:
         return dtype
@@ -150,12 +152,34 @@ class ProblemSpec:
         if not (0 <= self.corners <= min(self.samples, 24)):
             raise ValueError(f"corners {self.corners} must lie in [0, min(samples, 24)]")
 
+    def make_setup(self, **options) -> Setup:
+        """The run this spec describes: the preset's robot on the named scenario (its horizon
+        unless `duration` is set), the paper law with the spec's mode and switching; `options`
+        go to `make_setup` (they win over the spec's choices)."""
+        from twsbr_jax.scenarios.named import scenario
+
+        require_x64_for(self.dtype)
+        scen = scenario(self.scenario, None, self.duration)
+        nominal = tw.Params.preset(self.preset)
+        base = dict(plant=nominal, reference=scen.reference, nominal=nominal, mode=self.mode,
+                    switching=self.switching, lean_feedforward=self.lean_feedforward, duration=scen.duration,
+                    dt=self.dt, alpha0=scen.alpha0, dtype=jnp.float64 if self.dtype == "float64" else jnp.float32,
+                    name=scen.name)
+        return make_setup(**{**base, **options})
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["weights"] = self.weights.to_dict()
         if not d["corners"]:
             del d["corners"]  # specs without corners keep the keys of earlier checkpoints
         return d
+
+
+def require_x64_for(dtype: str) -> None:
+    """A float64 problem needs jax_enable_x64; twsbr_jax never switches it on for the caller."""
+    if dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ValueError("a float64 tuning problem (the default for the nominal objective) needs "
+                         "jax.config.update('jax_enable_x64', True) first, or ProblemSpec(dtype='float32')")
 
 
 class Evaluation(NamedTuple):
@@ -165,55 +189,54 @@ class Evaluation(NamedTuple):
 
 
 class Problem:
-    """Jitted objective, residuals and validation of one ProblemSpec around start gains g0."""
+    """Jitted objective, residuals and validation of one ProblemSpec around start gains."""
 
-    def __init__(self, spec: ProblemSpec, g0: tw.Gains | None = None, nominal: tw.Params | None = None,
-                 reference=None, duration: float | None = None, plant: tw.Params | None = None,
-                 disturbance: tw.Disturbance | None = None, devices=None):
+    def __init__(self, spec: ProblemSpec, setup: Setup | None = None, devices=None, **options):
         """Args:
-            spec: the problem (objective, batch sizes, horizon, controller choices, weights).
-            g0: start gains (z = 0); default `Gains.default(nominal)`.
-            nominal: the controller's model (default: the spec's preset).
-            reference, duration: override the scenario's reference / horizon [s].
-            plant: the robot simulated by `nominal` and the centre of the sampled batches
-                (default: the nominal robot).
-            disturbance: generalized forces / sensor noise on every robot (default: none).
+            spec: the problem (objective, batch sizes, loss weights; and, when no `setup` is
+                given, the scenario, horizon and controller choices the setup is built from).
+            setup: the run whose controller is tuned (a `Setup`, e.g. from `make_setup`): its
+                plant is the nominal training robot and the centre of the sampled batches, its
+                controller params are the start point. The paper law's gains are tuned through
+                `GainMap` (stability conditions kept by construction); any other controller's
+                positive float params through `PytreeMap` (log scale). Default: built from the
+                spec with `options` passed on to `make_setup` (e.g. `gains=`, `plant=`,
+                `disturbance=`, `integrator=`, `fall_angle=`).
             devices: where batches of robots are simulated, split evenly (default: every local
-                device; twsbr_jax exposes one per CPU core).
+                device; `twsbr_jax.configure` exposes one per CPU core).
         """
-        from twsbr_jax.scenarios import scenario
-
         self.spec = spec
         self.mesh = Mesh(np.array(jax.local_devices() if devices is None else list(devices)), ("robots",))
         self.dtype = jnp.float64 if spec.dtype == "float64" else jnp.float32
-        if self.dtype == jnp.float64 and not jax.config.jax_enable_x64:
-            jax.config.update("jax_enable_x64", True)
-        self.nominal = tw.Params.preset(spec.preset) if nominal is None else nominal
-        scen = scenario(spec.scenario, None, spec.duration)
-        self.reference = scen.reference if reference is None else reference
-        self.duration = float(scen.duration if duration is None else duration)
-        self.alpha0 = scen.alpha0
-        self.g0 = tw.Gains.default(self.nominal) if g0 is None else g0
-        self.gmap = GainMap(self.g0, self.nominal, spec.mode)
-
-        ccfg, cp = tw.make_controller(self.nominal, self.g0, mode=spec.mode, switching=spec.switching,
-                                      lean_feedforward=spec.lean_feedforward)
+        if setup is None:
+            setup = spec.make_setup(**options)
+        elif options:
+            raise TypeError("Problem(spec, setup) takes no further options: change the Setup instead")
+        if jnp.dtype(setup.dtype) != jnp.dtype(self.dtype):
+            raise ValueError(f"the setup's dtype {jnp.dtype(setup.dtype).name} differs from the spec's {spec.dtype}")
         se = spec.save_every
-        steps = int(round(self.duration / spec.dt))
-        steps -= steps % se
+        steps = setup.config.steps - setup.config.steps % se
+        if steps < 1:
+            raise ValueError(f"the horizon ({setup.config.steps} control steps) is shorter than save_every = {se}")
+        self.setup = setup.with_config(steps=steps, save_every=0)
         self.steps = steps
-        self.duration = steps * spec.dt
-        disturbance = tw.Disturbance() if disturbance is None else disturbance
-        noise = bool(getattr(disturbance, "has_noise", False))
-        self.cfg = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, sensor_noise=noise)
-        self.cfg_rec = tw.RolloutConfig(steps=steps, dt=spec.dt, controller=ccfg, save_every=se, sensor_noise=noise)
-        self.cp, self.ref_c, self.dist = cast_floats((cp, self.reference, disturbance), self.dtype)
-        self.x0 = initial_state(ccfg, self.cp.nominal, self.ref_c, self.alpha0, self.dtype)
-        self.plant = self.nominal if plant is None else plant
-        plant_c = cast_floats(self.plant, self.dtype)
+        self.duration = self.setup.config.duration
+        self.cfg = self.setup.config
+        self.cfg_rec = dataclasses.replace(self.cfg, save_every=se)
+        data = self.setup.data
+        self.nominal = data.nominal
+        self.plant = data.plant
+        if hasattr(data.controller, "gains"):  # the paper law: tune its Gains
+            self.g0 = jax.tree.map(float, data.controller.gains)
+            self.gmap = GainMap(self.g0, self.nominal, self.cfg.mode)
+            self._with_tuned = lambda tuned: data.controller._replace(gains=cast_floats(tuned, self.dtype))
+        else:  # any other controller: its own params pytree
+            self.gmap = PytreeMap(data.controller)
+            self.g0 = self.gmap.start
+            self._with_tuned = lambda tuned: cast_floats(tuned, self.dtype)
 
         if spec.objective == "nominal":
-            self.train_plants = jax.tree.map(lambda v: jnp.asarray(v)[None], plant_c)
+            self.train_plants = jax.tree.map(lambda v: jnp.asarray(v)[None], self.plant)
             self.val_plants = self.train_plants
         else:
             self.train_plants = sample_plants(self.plant, spec.uncertainty, spec.seed,
@@ -269,9 +292,8 @@ class Problem:
 
     # ------------------------------------------------------------------ single robots
     def _final(self, z, plant, cfg, box=False):
-        gains = self.gmap.decode_box(z) if box else self.gmap.decode(z)
-        cp = self.cp._replace(gains=cast_floats(gains, self.dtype))
-        return tw.rollout(cfg, plant, cp, self.ref_c, self.dist, self.x0)
+        tuned = self.gmap.decode_box(z) if box else self.gmap.decode(z)
+        return rollout(cfg, self.setup.data._replace(plant=plant, controller=self._with_tuned(tuned)))
 
     def _per_robot(self, fn, z, plants):
         """vmap of fn(z, plant) over the robots of `plants`, split over the problem's devices.
@@ -348,6 +370,10 @@ class Problem:
         plants = self.val_plants if plants is None else plants
         out = self._evaluate(jnp.asarray(z, self.dtype), plants)
         return Evaluation(*(np.asarray(v) for v in out))
+
+    def start_record(self) -> dict:
+        """The start point by name (part of a checkpoint's identity)."""
+        return self.g0.to_dict() if hasattr(self.g0, "to_dict") else self.gmap.named(self.z0())
 
     def z0(self) -> np.ndarray:
         return np.zeros(self.gmap.size)

@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 
 import twsbr_jax as tw
-from twsbr_jax import uncertainty as unc
-from twsbr_jax.rollout import cast_floats
+from twsbr_jax.montecarlo import uncertainty as unc
+from twsbr_jax.sim.setup import cast_floats
 
 VALIDATION_OFFSET = 1_000_000
 

@@ -12,6 +12,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from twsbr_jax.backend import materialize
+
 
 class State(NamedTuple):
     """Full state, one scalar per field (vmap turns each into a contiguous (batch,) array).
@@ -74,14 +76,10 @@ def rk4(accel: Accel):
     return step
 
 
-def _identity(v):
-    return v
-
-
-def rk4_step(accel: Accel, t, x: State, dt, materialize=_identity) -> State:
-    """One RK4 step. `materialize` is applied to the stage states' rates and tilt (the values
-    every later stage reads) so that XLA computes them once (see rollout.py); the default
-    identity gives the plain step. Same operations in the same order either way."""
+def rk4_step(accel: Accel, t, x: State, dt) -> State:
+    """One RK4 step. The stage states' rates and tilt (the values every later stage reads) are
+    materialized so that XLA:CPU computes them once (`backend.materialize`, the identity on other
+    backends); same operations in the same order either way."""
 
     def stage(a, k):
         xs = _axpy(a, k, x)

@@ -23,7 +23,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .params import Params
+from twsbr_jax.backend import materialize
+from twsbr_jax.model.params import Params
 
 
 def saturate(p: Params, tau):
@@ -107,9 +108,9 @@ def accel_generalized_force(p: Params, alpha, omega, v, alpha_dot, f1, f2, f3, d
 # XLA's CPU fusion recomputes every cheap producer inside each of its consumers' loops, so in a
 # closed-loop step the parameter algebra and sin/cos(alpha) were evaluated a dozen times per
 # robot. The rollout therefore (1) computes the parameter-derived constants once per robot,
-# outside the scan, and (2) materializes values that have many consumers with `materialize`
-# (see rollout.py). Every expression below is the one of the public kernels above, with the same
-# operations in the same order, so the results are bitwise those of `accel_scalars`.
+# outside the scan, and (2) materializes values that have many consumers (`backend.materialize`).
+# Every expression below is the one of the public kernels above, with the same operations in the
+# same order, so the results are bitwise those of `accel_scalars`.
 
 
 class PlantConstants(NamedTuple):
@@ -167,7 +168,7 @@ def _map_b1(c: PlantConstants, tau_r, tau_l):
     return q1, q2, q3
 
 
-def accel_fast(c: PlantConstants, alpha, omega, v, alpha_dot, uf, d, materialize=lambda x: x):
+def accel_fast(c: PlantConstants, alpha, omega, v, alpha_dot, uf, d):
     """`accel_scalars` with precomputed constants and input forces uf = B1 sat(u)."""
     sa, ca = materialize(jnp.sin(alpha)), materialize(jnp.cos(alpha))
     fr = c.neg_cf * ((v + c.b * omega) / c.r - alpha_dot)

@@ -36,10 +36,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .disturbances import Disturbance
-from .integrators import State
-from .params import Params, field_names, unchecked
-from .params import _NON_NEGATIVE, _POSITIVE
+from twsbr_jax.scenarios.disturbances import Disturbance
+from twsbr_jax.model.integrators import State
+from twsbr_jax.model.params import Params, field_names, unchecked
+from twsbr_jax.model.params import _NON_NEGATIVE, _POSITIVE
 
 DISTRIBUTIONS = ("uniform", "normal")
 

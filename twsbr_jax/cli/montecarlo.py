@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import UserError, add_common, build_setup, positive_int
+from twsbr_jax.cli.options import UserError, add_common, build_setup, positive_int
 
 
 def _non_negative_float(text: str) -> float:
@@ -83,7 +83,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _spec(args):
-    from .uncertainty import UncertaintySpec, load_spec
+    from twsbr_jax.montecarlo.uncertainty import UncertaintySpec, load_spec
 
     if args.uncertainty_file:
         return load_spec(args.uncertainty_file, args.uncertainty)
@@ -119,7 +119,7 @@ def _init_distributed(args) -> None:
         raise UserError("a multi-process run needs all of --coordinator, --num-processes and --process-id")
     if args.process_id >= args.num_processes:
         raise UserError(f"--process-id {args.process_id} must be < --num-processes {args.num_processes}")
-    from .montecarlo import init_distributed
+    from twsbr_jax.montecarlo import init_distributed
 
     try:
         init_distributed(args.coordinator, args.num_processes, args.process_id)
@@ -131,11 +131,11 @@ def run(args) -> int:
     _init_distributed(args)
     import jax
 
-    from . import montecarlo as mc
+    from twsbr_jax import montecarlo as mc
 
     setup = build_setup(args)
     spec = _spec(args)
-    exp = mc.experiment_from_setup(setup, spec)
+    exp = mc.make_experiment(setup, spec=spec)
     out = Path(args.out)
     if args.replay is not None:
         return _replay(args, setup, exp, out)
@@ -146,9 +146,9 @@ def run(args) -> int:
         return 0
     s = res.samples
     uncertain = spec.param_fields + spec.randomized_outputs
-    from .uncertainty import centres
+    from twsbr_jax.montecarlo.uncertainty import centres
 
-    summary = mc.summarize_samples(s, uncertain=uncertain, nominal=setup.plant, centres=centres(spec), worst=args.worst)
+    summary = mc.summarize_samples(s, uncertain=uncertain, nominal=setup.data.plant, centres=centres(spec), worst=args.worst)
 
     ok_ids = np.asarray(s["sample_id"])[np.asarray(s["status"]) == mc.OK][: args.grad_samples]
     if len(ok_ids) and spec.param_fields:
@@ -167,7 +167,7 @@ def run(args) -> int:
         steps_per_second=res.steps_per_second,
         replay_hint="add --replay ID to this command to re-run sample ID with its trajectory",
     )
-    from .io import write_json_atomic, write_npz_atomic
+    from twsbr_jax.io import write_json_atomic, write_npz_atomic
 
     write_npz_atomic(out / "samples.npz", **s)
 
@@ -180,8 +180,8 @@ def run(args) -> int:
 
 
 def _plots(args, setup, exp, s, summary, out) -> list[str]:
-    from . import montecarlo as mc
-    from . import plots_montecarlo as pm
+    from twsbr_jax import montecarlo as mc
+    from twsbr_jax.plots import montecarlo as pm
 
     out.mkdir(parents=True, exist_ok=True)
     made = []
@@ -254,10 +254,10 @@ def _print_summary(args, exp, res, summary, out, pngs) -> None:
 def _replay(args, setup, exp, out: Path) -> int:
     import jax
 
-    from . import montecarlo as mc
-    from . import plots_montecarlo as pm
-    from .io import write_json_atomic, write_npz_atomic
-    from .rollout import STATUS_NAMES
+    from twsbr_jax import montecarlo as mc
+    from twsbr_jax.plots import montecarlo as pm
+    from twsbr_jax.io import write_json_atomic, write_npz_atomic
+    from twsbr_jax.sim.status import STATUS_NAMES
 
     rep = mc.replay(exp, args.seed, args.replay, with_nominal=not args.no_plots)
     if jax.process_index() != 0:
@@ -311,6 +311,6 @@ def _compare_with_sweep(args, exp, out: Path, rep) -> str:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    from .cli import main
+    from twsbr_jax.cli.main import main
 
     sys.exit(main(["montecarlo", *sys.argv[1:]]))

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import build_unchecked, is_concrete, register_validated_dataclass
+from twsbr_jax.model._pytree import build_unchecked, is_concrete, register_validated_dataclass
 
 # Fields that must be strictly positive and finite.
 _POSITIVE = (

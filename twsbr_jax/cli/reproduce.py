@@ -7,7 +7,7 @@ from pathlib import Path
 
 import jax.numpy as jnp
 
-from . import cli
+from twsbr_jax.cli import options as cli
 
 # Each case: (directory, title, paper's claim, scenario, simulate() keyword overrides,
 #             plant overrides as relative factors, disturbance name)
@@ -45,11 +45,11 @@ def add_arguments(p) -> None:
 
 def run_cases(gains_spec: str = "default", out: Path | None = None, cases=CASES):
     """Run the cases; returns a list of row dicts (and writes figures when `out` is given)."""
-    from .disturbances import named
-    from .params import Params
-    from .plots import plot_run
-    from .rollout import simulate
-    from .scenarios import scenario
+    from twsbr_jax.scenarios.disturbances import named
+    from twsbr_jax.model.params import Params
+    from twsbr_jax.plots.run import plot_run
+    from twsbr_jax.sim.simulate import simulate
+    from twsbr_jax.scenarios.named import scenario
 
     nominal = Params.paper()
     rows = []
@@ -93,7 +93,7 @@ def markdown_table(rows) -> str:
 
 
 def run(args) -> int:
-    from .io import write_atomic
+    from twsbr_jax.io import write_atomic
 
     out = Path(args.out)
     t0 = time.perf_counter()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from .references import REFERENCE_PARAMS, Figure8, Line, SetPoint
+from twsbr_jax.scenarios.references import REFERENCE_PARAMS, Figure8, Line, SetPoint
 
 
 class Scenario(NamedTuple):

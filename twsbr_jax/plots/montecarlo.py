@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .rollout import OK, STATUS_NAMES  # noqa: E402
+from twsbr_jax.sim.status import OK, STATUS_NAMES  # noqa: E402
 
 UNITS = {
     "body_mass": "kg",

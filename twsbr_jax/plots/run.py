@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .io import write_atomic  # noqa: E402
+from twsbr_jax.io import write_atomic  # noqa: E402
 
 
 def save_figure(fig, path) -> None:

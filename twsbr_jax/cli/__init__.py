@@ -1,0 +1,1 @@
+"""The `twsbr` command line: `main` dispatches to one module per subcommand."""

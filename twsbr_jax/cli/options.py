@@ -1,0 +1,125 @@
+"""The options shared by the subcommands, and the one place they become a `Setup`.
+
+Bad input raises `UserError` (one line, exit status 2; see `main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+TUNED_GAINS = Path(__file__).parent.parent / "data" / "tuned_paper.json"
+
+
+class UserError(ValueError):
+    """Bad user input: reported in one line, exit status 2."""
+
+
+def parse_assignment(text: str, what: str) -> tuple[str, float]:
+    if "=" not in text:
+        raise UserError(f"{what} {text!r} must look like NAME=VALUE")
+    k, v = text.split("=", 1)
+    try:
+        return k.strip(), float(v)
+    except ValueError:
+        raise UserError(f"{what} {text!r}: {v!r} is not a number") from None
+
+
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite and > 0")
+    return v
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def add_common(p: argparse.ArgumentParser, *, scenario_default: str | None = None) -> None:
+    """Options shared by simulate, montecarlo and tune (docs/architecture.md)."""
+    from twsbr_jax.scenarios.named import SCENARIOS
+
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default=scenario_default, required=scenario_default is None)
+    p.add_argument("--preset", default="paper", choices=["paper", "twipr", "nxtway"])
+    p.add_argument("--gains", default="default", help="default | tuned | FILE.json")
+    p.add_argument("--mode", default="underactuated", choices=["underactuated", "fully-actuated"])
+    p.add_argument("--controller", default="paper", choices=["paper", "lqr"])
+    p.add_argument("--switching", default="sat", choices=["sat", "tanh", "sign"])
+    p.add_argument("--no-lean-feedforward", action="store_true", help="track alpha_d = 0 instead")
+    p.add_argument("--param", action="append", default=[], metavar="FIELD=VALUE",
+                   help="change the plant (the controller keeps the nominal preset)")
+    p.add_argument("--ref-param", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--disturbance", default="none", help="none | sine | push | noise")
+    p.add_argument("--duration", type=positive_float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--dt", type=positive_float, default=1e-3, help="integration and control step [s]")
+    p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+
+
+def resolve_gains(spec: str, nominal, mode: str):
+    from twsbr_jax.control.gains import Gains, load_gains
+
+    if spec == "default":
+        return Gains.default(nominal)
+    if spec == "tuned":
+        if not TUNED_GAINS.exists():
+            raise UserError("no tuned gains are shipped yet; run `twsbr tune` and pass --gains FILE.json")
+        return load_gains(TUNED_GAINS, nominal, mode)
+    return load_gains(spec, nominal, mode)
+
+
+def setup_options(args) -> dict:
+    """The shared options as `make_setup` arguments (plus `scenario`, the named scenario);
+    every bad value raises UserError. float64 switches jax_enable_x64 on: the user asked for it."""
+    import jax
+
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from twsbr_jax.model.params import Params, field_names
+    from twsbr_jax.scenarios.disturbances import named
+    from twsbr_jax.scenarios.named import scenario
+
+    try:
+        nominal = Params.preset(args.preset)
+        changes = dict(parse_assignment(a, "--param") for a in args.param)
+        unknown = set(changes) - set(field_names())
+        if unknown:
+            raise UserError(f"--param: unknown Params field {sorted(unknown)[0]!r}; fields are {list(field_names())}")
+        plant = nominal.replace(**changes) if changes else nominal
+        refp = dict(parse_assignment(a, "--ref-param") for a in args.ref_param)
+        scen = scenario(args.scenario, refp, args.duration)
+        gains = resolve_gains(args.gains, nominal, args.mode) if args.controller == "paper" else None
+        return dict(
+            plant=plant, reference=scen.reference, nominal=nominal, controller=args.controller, gains=gains,
+            mode=args.mode, switching=args.switching, lean_feedforward=not args.no_lean_feedforward,
+            disturbance=named(args.disturbance), duration=scen.duration, dt=args.dt, alpha0=scen.alpha0,
+            dtype=jnp.float64 if args.dtype == "float64" else jnp.float32, name=scen.name, scenario=scen,
+        )
+    except UserError:
+        raise
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def build_setup(args, opts: dict | None = None, **changes):
+    """The `Setup` of the shared options (`opts`: their `setup_options`, when already made), with
+    `changes` to make_setup's arguments."""
+    from twsbr_jax.sim.setup import make_setup
+
+    opts = dict(setup_options(args) if opts is None else opts)
+    opts.pop("scenario")
+    try:
+        return make_setup(**{**opts, **changes})
+    except ValueError as e:
+        raise UserError(str(e)) from None

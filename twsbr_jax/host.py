@@ -1,0 +1,69 @@
+"""Process-level XLA settings: the one place where twsbr_jax touches the environment.
+
+`import twsbr_jax` changes nothing. The command line, the benchmarks and the tests call
+`configure()` before jax is imported; a library user who wants the same machine set-up calls it
+too, first thing:
+
+    import twsbr_jax as tw
+    tw.configure()          # before `import jax` anywhere in the process
+    import jax
+
+What it sets (only where the user has not set the same flag in XLA_FLAGS):
+- `--xla_force_host_platform_device_count=N`, N = the CPU cores this process may run on
+  (`os.sched_getaffinity`, so `taskset -c 0` gives one device). XLA runs one host device on one
+  core; sharded Monte Carlo and the tuner's robot split use every device.
+- `--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=20000000`. XLA's CPU
+  runtime launches every fused kernel of a loop body separately (some 0.3 us each; a closed-loop
+  step is 80 kernels forward, 300 in reverse mode) except for while loops whose bytes accessed
+  fall under this threshold (1 kB by default), which it compiles into one function. At 20 MB
+  every rollout loop of up to some 500 robots per device is compiled that way (same results up to
+  rounding; measured 1.7x faster forward at 256 robots, 4 to 8x faster one-robot forward,
+  Jacobian and gradient for tuning). The option only exists on the CPU backend.
+
+This module imports nothing from jax, so calling it cannot be too late by itself.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+SMALL_LOOP_BYTES = 20_000_000
+_DEVICE_FLAG = "xla_force_host_platform_device_count"
+_BACKEND_FLAG = "xla_backend_extra_options"
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask), at least 1."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
+def xla_flags(existing: str = "", devices: int | None = None) -> str:
+    """`existing` XLA_FLAGS plus this project's CPU settings, where the user set none."""
+    flags = existing.split()
+    if not any(_DEVICE_FLAG in f for f in flags):
+        flags.append(f"--{_DEVICE_FLAG}={devices or usable_cores()}")
+    if not any(_BACKEND_FLAG in f for f in flags):
+        flags.append(f"--{_BACKEND_FLAG}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}")
+    return " ".join(flags)
+
+
+def configure(devices: int | None = None) -> None:
+    """Set XLA_FLAGS for this process (and the processes it starts) before jax is imported.
+
+    devices: host devices to expose (default: the usable cores). A flag the user already put in
+    XLA_FLAGS wins. Raises RuntimeError if jax is already imported, since XLA reads the flags
+    once, when jax initialises its backends: silently doing nothing would leave one device.
+    """
+    if "jax" in sys.modules:
+        want = xla_flags(os.environ.get("XLA_FLAGS", ""), devices)
+        if want == os.environ.get("XLA_FLAGS", ""):
+            return  # already configured (e.g. by the command line before a library call)
+        raise RuntimeError(
+            "twsbr_jax.configure() must run before jax is imported (XLA reads XLA_FLAGS once); "
+            "call it first thing, or set XLA_FLAGS yourself"
+        )
+    os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""), devices)

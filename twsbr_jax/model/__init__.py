@@ -1,0 +1,1 @@
+"""The robot: parameters, equations of motion, integrators."""

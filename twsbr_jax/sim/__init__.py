@@ -1,0 +1,1 @@
+"""The closed loop: the setup object, the reference table, the scan, `simulate`."""

@@ -1,0 +1,336 @@
+"""The closed loop as one `lax.scan`: reference row -> measurement -> controller -> integrator,
+with streaming metrics in the carry.
+
+Design for the heavy users (Monte Carlo, tuning):
+- every number arrives in `SetupData` (plant, nominal model, controller params, reference,
+  disturbance, initial state), so `vmap` over any of its leaves batches robots; static choices
+  live in the hashable `RolloutConfig`.
+- the state is a tuple of scalars, so a batch is eight contiguous arrays.
+- metrics are accumulated in the carry: no trajectory is stored unless asked for
+  (`save_every > 0` records every save_every control steps).
+- a fall (|alpha| > fall_angle) or a non-finite state freezes the state and the controller state
+  from then on and sets the status, so nothing downstream sees NaN.
+
+Status codes: see `status`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from twsbr_jax.backend import materialize
+from twsbr_jax.model import dynamics as dyn
+from twsbr_jax.model.integrators import State, get_integrator
+from twsbr_jax.model.params import Params, validity_mask
+from twsbr_jax.scenarios.disturbances import Disturbance
+from twsbr_jax.sim.reference_table import REF_BLOCK, RefRow, reference_rows
+from twsbr_jax.sim.setup import RolloutConfig, SetupData
+
+from twsbr_jax.sim.status import FELL, INVALID, NONFINITE, OK, STATUS_NAMES  # noqa: F401  (re-exported)
+
+
+class Metrics(NamedTuple):
+    """Streaming metrics (scalars per robot), accumulated once per control step."""
+
+    max_position_error: Any
+    max_position_error_after_settle: Any
+    sum_sq_position_error: Any
+    sum_sq_position_error_after_settle: Any
+    max_abs_tilt: Any
+    max_abs_torque: Any
+    sum_sq_heading_error: Any
+    sum_sq_tilt_error: Any
+    sum_sq_effort: Any
+    sum_sq_torque_excess: Any
+    torque_variation: Any
+    sum_sq_tilt_excess: Any
+    alive_steps: Any
+
+    @classmethod
+    def zeros(cls, zero):
+        """Every metric starts at `zero` (a scalar, or a batched zero under vmap)."""
+        return cls(*([zero] * len(cls._fields)))
+
+
+class Carry(NamedTuple):
+    x: State
+    ref_int: tuple  # integrated (s_d, X_d, Y_d)
+    controller: Any  # the controller's state
+    u_prev: tuple
+    status: Any
+    k: Any
+    metrics: Metrics
+
+
+class RefRecord(NamedTuple):
+    """The reference recorded beside the state: position (X, Y), heading, distance, tilt."""
+
+    X: Any
+    Y: Any
+    theta: Any
+    s: Any
+    alpha: Any
+
+
+class Record(NamedTuple):
+    """What a recording rollout stores every save_every control steps (leading time axis)."""
+
+    state: State
+    reference: RefRecord
+    command: tuple
+    info: tuple  # the controller's diagnostics (the paper law: r_theta, r_s, r_alpha, sigma)
+    status: Any
+
+
+def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u, consts):
+    if cfg.mode == "underactuated":
+        # The hot path: constants precomputed per robot, B1 sat(u) once per control period.
+        uf = tuple(materialize(q) for q in dyn.input_forces(consts, u[0], u[1]))
+
+        def accel_fast(t, x: State):
+            d = disturbance.force(t)
+            return dyn.accel_fast(consts, x.alpha, x.omega, x.v, x.alpha_dot, uf, d)
+
+        return accel_fast
+
+    def accel(t, x: State):
+        d1, d2, d3 = disturbance.force(t)
+        return dyn.accel_generalized_force(plant, x.alpha, x.omega, x.v, x.alpha_dot, *u, d1, d2, d3)
+
+    return accel
+
+
+def _where_tree(pred, a, b):
+    return jax.tree.map(lambda u, v: jnp.where(pred, u, v), a, b)
+
+
+def _floating_leaves(tree):
+    return [v for v in jax.tree.leaves(tree) if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
+
+
+def rollout(cfg: RolloutConfig, data: SetupData):
+    """Simulate one robot. Pure; jit with `cfg` static, vmap over any leaf of `data`.
+
+    Returns:
+        (final Carry, records) where records is None when cfg.save_every == 0, else a `Record`
+        of arrays with a leading time axis (cfg.steps // cfg.save_every entries, t_1 first).
+    """
+    plant, nominal, cparams, reference, disturbance, x0 = data
+    dtype = jnp.result_type(x0[0])
+    tc = cfg.control_period
+    step_fn = get_integrator(cfg.integrator)
+    ctrl = cfg.controller
+    valid = validity_mask(plant)
+    # An invalid sample is simulated with the nominal parameters (so no NaN is ever computed)
+    # and reported by status; its numbers are discarded by the caller.
+    plant = _where_tree(valid, plant, nominal)
+    limit = plant.torque_limit
+    # Loop invariants, computed once per robot rather than inside every fused loop of every step.
+    consts = dyn.plant_constants(plant)
+    # Per-robot copies of the controller's numbers (batched like the plant under vmap, unchanged
+    # otherwise): reverse mode then accumulates their cotangents per robot inside the loop and
+    # sums over the batch once, after it, instead of two reduction kernels per gain and step (42
+    # of the 239 kernels of a backward step, measured).
+    per_robot = jax.lax.stop_gradient(0 * plant.body_mass)
+    cparams = jax.tree.map(
+        lambda g: g + per_robot if jnp.issubdtype(jnp.result_type(g), jnp.floating) else g, cparams)
+
+    def control_step(carry: Carry, row: RefRow):
+        x, k = carry.x, carry.k
+        t = k.astype(dtype) * tc
+        s_d, x_d, y_d = carry.ref_int
+        ref = row.sample._replace(s=s_d, X=x_d, Y=y_d)
+        meas = disturbance.measure(x, k) if cfg.sensor_noise else x
+        out = ctrl.step(cparams, meas, ref, carry.controller, tc)
+        u = tuple(materialize(jnp.asarray(ui, dtype)) for ui in out.command)
+        accel = _plant_accel(cfg, plant, disturbance, u, consts)
+        step = step_fn(accel)
+        xn = x
+        for j in range(cfg.substeps):
+            xn = step(t + j * cfg.dt, xn, cfg.dt)
+        ref_int = tuple(a + b for a, b in zip(carry.ref_int, row.increment))
+        xn = State(*(materialize(v) for v in xn))
+
+        alive = carry.status == OK
+        finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in xn]))
+        fell = finite & (jnp.abs(xn.alpha) > cfg.fall_angle)
+        status = jnp.where(alive, jnp.where(finite, jnp.where(fell, FELL, OK), NONFINITE), carry.status)
+        # Computed once and stored (as 0/1), not once per frozen field.
+        accept = materialize(jnp.where(alive & finite, 1.0, 0.0).astype(dtype)) != 0
+        x_new = _where_tree(accept, xn, x)
+        cstate = _where_tree(accept, out.state, carry.controller)
+        u = _where_tree(accept, u, carry.u_prev)  # not the torques of a step that went non-finite
+
+        # Metrics at t_{k+1}, against the reference at the same time.
+        t1 = t + tc
+        th_d = row.theta_next
+        pos_sq = (x_new.X - ref_int[1]) ** 2 + (x_new.Y - ref_int[2]) ** 2
+        pos_err = safe_sqrt(pos_sq)
+        settled = t1 > cfg.settle_time
+        m = carry.metrics
+        used = 2 if cfg.mode == "underactuated" else 3
+        abs_u = jnp.max(jnp.stack([jnp.abs(ui) for ui in u[:used]]))
+        excess = sum(jnp.maximum(jnp.abs(ui) - limit, 0.0) ** 2 for ui in u[:used])
+        metrics = Metrics(
+            max_position_error=jnp.maximum(m.max_position_error, pos_err),
+            max_position_error_after_settle=jnp.where(
+                settled, jnp.maximum(m.max_position_error_after_settle, pos_err), m.max_position_error_after_settle
+            ),
+            sum_sq_position_error=m.sum_sq_position_error + pos_sq,
+            sum_sq_position_error_after_settle=m.sum_sq_position_error_after_settle
+            + jnp.where(settled, pos_sq, 0.0),
+            max_abs_tilt=jnp.maximum(m.max_abs_tilt, jnp.abs(x_new.alpha)),
+            max_abs_torque=jnp.maximum(m.max_abs_torque, abs_u),
+            sum_sq_heading_error=m.sum_sq_heading_error + (th_d - x_new.theta) ** 2,
+            sum_sq_tilt_error=m.sum_sq_tilt_error + (ref.alpha - x.alpha) ** 2,
+            sum_sq_effort=m.sum_sq_effort + sum(ui**2 for ui in u[:used]),
+            sum_sq_torque_excess=m.sum_sq_torque_excess + excess,
+            torque_variation=m.torque_variation
+            + sum(jnp.abs(a - b) for a, b in zip(u[:used], carry.u_prev[:used])) * (k > 0),
+            sum_sq_tilt_excess=m.sum_sq_tilt_excess + jnp.maximum(jnp.abs(x_new.alpha) - 0.5 * cfg.fall_angle, 0.0) ** 2,
+            alive_steps=m.alive_steps + (status == OK),
+        )
+        new = Carry(x_new, ref_int, cstate, u, status, k + 1, metrics)
+        rec = None
+        if cfg.save_every:
+            rec = Record(
+                state=x_new,
+                reference=RefRecord(ref_int[1], ref_int[2], th_d, ref_int[0], ref.alpha),
+                command=u,
+                info=tuple(out.info),
+                status=status,
+            )
+        return new, rec
+
+    # The carry starts as it will be after one step, so that the scans' batching and
+    # differentiation rules settle in one pass over the step instead of re-processing it (the
+    # inner scan up to three times): batched like the plant (per_robot is a batched zero under
+    # vmap), and, for what depends on the controller's numbers, with their (zero) tangent: a
+    # select rather than 0 * gain, so that a non-finite gain (a bad sample) cannot make the start
+    # itself NaN.
+    zero = per_robot.astype(dtype)
+    zero_g = zero + jnp.where(False, sum(jnp.sum(v) for v in _floating_leaves(cparams)), 0.0).astype(dtype)
+    x0 = State(*(jnp.asarray(v, dtype) + zero_g for v in x0))
+    px, py = reference.start()
+    cstate0 = jax.tree.map(lambda v: jnp.asarray(v, dtype) + zero_g, ctrl.init(cparams, dtype))
+    carry0 = Carry(
+        x=x0,
+        ref_int=(zero, zero + px, zero + py),
+        controller=cstate0,
+        u_prev=(zero_g, zero_g, zero_g),
+        status=jnp.where(valid, OK, INVALID).astype(jnp.int32),
+        k=jnp.zeros((), jnp.int32),
+        metrics=Metrics.zeros(zero_g)._replace(alive_steps=zero),  # a count: no gain tangent
+    )
+
+    def rows_from(k0, n):
+        """The reference rows of control steps k0 .. k0 + n - 1."""
+        return reference_rows(cfg, nominal, reference, k0, n, dtype)
+
+    if cfg.save_every:
+        se, n_rec = cfg.save_every, cfg.steps // cfg.save_every
+        # Records sharing one reference table: a table per record would be some thirty kernels
+        # every save_every steps (a third of a step's kernels at save_every = 10).
+        per = _largest_divisor(n_rec, max(REF_BLOCK // se, 1))
+
+        def record(carry, rows):
+            carry, recs = jax.lax.scan(control_step, carry, rows)
+            return carry, jax.tree.map(lambda a: a[-1], recs)
+
+        def block(carry, _):
+            rows = rows_from(carry.k, per * se)
+            return jax.lax.scan(record, carry, jax.tree.map(lambda a: a.reshape((per, se) + a.shape[1:]), rows))
+
+        final, recs = jax.lax.scan(block, carry0, None, length=n_rec // per)
+        return final, jax.tree.map(lambda a: a.reshape((n_rec,) + a.shape[2:]), recs)
+    return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
+
+
+def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int):
+    """`steps` applications of `step`, in segments that share one reference table.
+
+    checkpoint 0: segments of REF_BLOCK steps (or fewer: a divisor of `steps` when there is a
+    good one, so that no remainder segment is compiled as a second copy of the step).
+    checkpoint >= 1: every step is rematerialized under `jax.checkpoint` (reverse mode keeps a
+    step's carry, not its hundreds of intermediates); checkpoint k > 1 also makes each segment of
+    k steps a `jax.checkpoint`, whose boundary carries alone are kept across the horizon (its
+    reference table is computed outside that checkpoint: kept, not recomputed, in the backward
+    pass). Same forward values in every case.
+    """
+    if checkpoint:
+        # prevent_cse=False is safe inside a scan (JAX docs) and lets XLA share work across steps.
+        step = jax.checkpoint(step, prevent_cse=False)
+    segment = checkpoint if checkpoint > 1 else _block_size(steps)
+
+    def steps_over(c, rows):
+        return jax.lax.scan(step, c, rows)[0]
+
+    if checkpoint > 1:
+        steps_over = jax.checkpoint(steps_over)
+
+    def run(n):
+        def seg(c, _):
+            return steps_over(c, rows_from(c.k, n)), None
+
+        return seg
+
+    n_seg, rest = divmod(steps, segment)
+    if n_seg == 1 and not rest:
+        return run(segment)(carry, None)[0]
+    if n_seg:
+        carry, _ = jax.lax.scan(run(segment), carry, None, length=n_seg)
+    if rest:
+        carry, _ = run(rest)(carry, None)
+    return carry
+
+
+def _block_size(steps: int) -> int:
+    """Steps per reference table: all of them up to REF_BLOCK, else the largest divisor of
+    `steps` in [REF_BLOCK / 4, REF_BLOCK], else REF_BLOCK (with a remainder segment)."""
+    if steps <= REF_BLOCK:
+        return steps
+    return _largest_divisor(steps, REF_BLOCK, REF_BLOCK // 4) or REF_BLOCK
+
+
+def _largest_divisor(n: int, hi: int, lo: int = 1) -> int | None:
+    """The largest divisor of n in [lo, hi], or None."""
+    return next((d for d in range(hi, lo - 1, -1) if n % d == 0), None)
+
+
+def safe_sqrt(x, floor=0.0):
+    """sqrt whose gradient at 0 is 0 instead of inf (values at or below `floor` give 0).
+
+    A robot that starts on its reference has exactly zero position error, where sqrt's derivative
+    is infinite: times a zero cotangent that gives NaN gradients (seen on float32 figure-eight
+    sensitivities). The double `where` keeps both the value and the gradient finite.
+    """
+    pos = x > floor
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
+def summarize(cfg: RolloutConfig, reference, final: Carry) -> dict:
+    """Per-robot scalar metrics (the metrics.json keys) from the final carry. Works batched."""
+    m = final.metrics
+    steps = cfg.steps
+    n_settled = max(steps - int(np.ceil(cfg.settle_time / cfg.control_period - 1e-9)), 1)
+    t_end = jnp.asarray(cfg.duration, final.x.theta.dtype)
+    th_d, _ = reference.flat(t_end)
+    return {
+        "max_position_error_m": m.max_position_error,
+        "max_position_error_after_settle_m": m.max_position_error_after_settle,
+        "rms_position_error_m": safe_sqrt(m.sum_sq_position_error / steps),
+        "rms_position_error_after_settle_m": safe_sqrt(m.sum_sq_position_error_after_settle / n_settled),
+        "max_abs_tilt_rad": m.max_abs_tilt,
+        "final_heading_error_rad": th_d - final.x.theta,
+        "final_distance_error_m": final.ref_int[0] - final.x.s,
+        "final_tilt_rad": final.x.alpha,
+        "max_abs_torque_Nm": m.max_abs_torque,
+        "fell": final.status == FELL,
+        "status": final.status,
+    }
+
+
