@@ -2,7 +2,7 @@
 
     results = run_suite(quick=True)        # or quick=False for the full sizes
 
-Headline figures (ARCHITECTURE.md keys), each {"value", "batch", "horizon_steps", "dtype",
+Headline figures (docs/architecture.md keys), each {"value", "batch", "horizon_steps", "dtype",
 "device", ...}:
 - jax_steps_per_second: forward robot-steps per second, float32, 4096 robots, figure eight,
   full simulator, all host devices (one per core), chunks of 512 robots per device.

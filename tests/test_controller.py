@@ -90,7 +90,7 @@ def test_stability_condition_on_c_is_real():
 
 
 def test_critical_c_matches_design_values():
-    # CONTROL.md: 1/a ~ 7.8 with the body reaction, ~ 2.4 without, for the paper preset.
+    # docs/control.md: 1/a ~ 7.8 with the body reaction, ~ 2.4 without, for the paper preset.
     assert float(tw.critical_c(tw.Params.paper())) == pytest.approx(7.8, abs=0.05)
     assert float(tw.critical_c(tw.Params.paper(body_reaction=False))) == pytest.approx(2.4, abs=0.05)
     assert float(tw.sigma_gain(tw.Params.paper(), 4.0)) < 0
@@ -323,7 +323,7 @@ def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
 
 def test_vmap_of_grad_equals_a_loop_of_grads(x64):
     # The rollout copies the gains per robot so that reverse mode accumulates their cotangents
-    # inside the loop (rollout.py); batching must not change any robot's gradient. Four robots
+    # inside the loop (sim/scan.py); batching must not change any robot's gradient. Four robots
     # (two of them saturating their torque), gradients w.r.t. the gains and the body mass.
     from twsbr_jax.scenarios.disturbances import NAMED
     from twsbr_jax.sim.scan import rollout

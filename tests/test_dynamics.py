@@ -20,7 +20,7 @@ pytestmark = pytest.mark.usefixtures("x64")
 def _full_lagrangian_accel(p: tw.Params, zeta, zeta_d, u, d):
     """zeta_dd from the Lagrangian in the six full coordinates q = (x, y, theta, alpha, phiR,
     phiL), by automatic differentiation, projected onto the rolling / no-side-slip constraints
-    with q_dot = S(q) zeta_d (MODEL.md, last section). Shares no code with twsbr_jax.model.dynamics."""
+    with q_dot = S(q) zeta_d (docs/model.md, last section). Shares no code with twsbr_jax.model.dynamics."""
     M, m, r, l = p.body_mass, p.wheel_mass, p.wheel_radius, p.com_height
     b, g = p.track / 2, p.gravity
 
@@ -228,7 +228,7 @@ def test_mirror_symmetry():
 
 
 def _hand_linearization(p: tw.Params):
-    """A, B at upright rest, derived by hand from MODEL.md (gravity, friction, B1)."""
+    """A, B at upright rest, derived by hand from docs/model.md (gravity, friction, B1)."""
     M, m, r, l, g, cf = p.body_mass, p.wheel_mass, p.wheel_radius, p.com_height, p.gravity, p.motor_friction
     b = p.track / 2
     rho = 1.0 if p.body_reaction else 0.0

@@ -181,14 +181,16 @@ def test_fell_samples_are_reported_and_listed_first(exp):
 
 
 def test_sweep_compiles_once(monkeypatch):
+    from twsbr_jax.montecarlo import experiment as mc_experiment
+
     traces = []
-    real = mc.rollout
+    real = mc_experiment.rollout
 
     def counting(*a, **k):
         traces.append(1)
         return real(*a, **k)
 
-    monkeypatch.setattr(mc, "rollout", counting)
+    monkeypatch.setattr(mc_experiment, "rollout", counting)
     e = experiment(0.2)  # a new horizon: a new program
     r = mc.run_sweep(e, 40, SEED, chunk=16)
     assert r.chunk == 16 and -(-40 // r.chunk) == 3  # three chunks, the last one padded
@@ -283,7 +285,8 @@ def test_gradient_matches_central_differences_and_reverse_mode(x64):
 # ------------------------------------------------------------------ the spec
 def _draws(spec, ids, plant=None, e=None):
     e = experiment(1.0) if e is None else e
-    plant, _, _, dist, x0 = e.data if plant is None else (plant,) + e.data[1:]
+    d = e.data
+    plant, dist, x0 = d.plant if plant is None else plant, d.disturbance, d.x0
 
     @jax.jit
     def f(ids):

@@ -15,7 +15,7 @@ Default weights (`LossWeights`) and why:
 - position 1 /m^2: the quantity the paper's claim is about; L is "mean squared position error
   plus small terms". Default gains on the paper figure eight give about 6.4e-6 m^2.
 - heading and tilt 1e-2 /rad^2: 0.01 rad of heading or tilt error costs as much as 1 mm of
-  position error (the prototype of TUNING.md used 0.01 on the tilt).
+  position error (the prototype of docs/tuning.md used 0.01 on the tilt).
 - effort 1e-6 /(N m)^2: a tie-breaker, not a trade-off driver. The torques on the figure eight
   are mostly the feed-forward the trajectory needs (mean square about 0.018 (N m)^2, i.e.
   1.8e-8 in L): a larger weight would make "track worse" the cheapest way to lower the loss.

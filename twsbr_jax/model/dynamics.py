@@ -1,4 +1,4 @@
-"""Reduced equations of motion of the TWSBR (MODEL.md), in closed form.
+"""Reduced equations of motion of the TWSBR (docs/model.md), in closed form.
 
     M1(alpha) zeta_dd + h(zeta, zeta_d) = B1 u + Q_friction + D1
 
@@ -8,7 +8,7 @@ generalized disturbance [yaw torque, forward force, pitch torque].
 Two layers:
 - scalar kernels (`_mass_terms`, `_bias`, `accel_fast` on precomputed `plant_constants`,
   `accel_scalars`) that take and return plain scalars. The rollout calls these with a tuple-of-scalars state so that, under `vmap`, every
-  quantity becomes one contiguous (batch,) array (PERFORMANCE.md: 3.7x over a stacked vector).
+  quantity becomes one contiguous (batch,) array (docs/performance.md: 3.7x over a stacked vector).
 - the public array API (`accelerations`, `mass_matrix`, `coriolis_matrix`, `gravity_vector`,
   `bias_forces`, `input_matrix`, `friction_forces`, `energy`) used by the controller's nominal
   model, the tests and anyone exploring the model.

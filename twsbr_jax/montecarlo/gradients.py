@@ -68,7 +68,7 @@ def gradient_sensitivity(
 
     Args:
         fields: Params fields (default: the spec's uncertain fields).
-        metric: a smooth metric of `rollout.summarize` (rms errors are; maxima are only
+        metric: a smooth metric of `sim.scan.summarize` (rms errors are; maxima are only
             piecewise smooth).
         mode: "forward" (`jax.jacfwd`: memory independent of the horizon, cost ~ one run per
             field; the default, as a study has few parameters and long horizons) or "reverse"

@@ -73,7 +73,7 @@ def trajectories(
             recording interval, so the trajectory metrics can differ from the sweep's).
 
     Returns:
-        One dict per id: `rollout.trajectory_arrays` output (t, state, reference, torque,
+        One dict per id: `sim.simulate.trajectory_arrays` output (t, state, reference, torque,
         sliding, status, position_error) plus `sample_id`, `metrics` (of this recorded run)
         and `sampled` (the drawn values).
     """

@@ -73,7 +73,7 @@ def summarize_samples(
         centres: centres of the other sampled quantities (`uncertainty.centres`), same use.
 
     Returns:
-        A JSON-ready dict; see the keys below (ARCHITECTURE.md lists the required ones).
+        A JSON-ready dict; see the keys below (docs/architecture.md lists the required ones).
     """
     status = np.asarray(samples["status"])
     n = int(status.size)

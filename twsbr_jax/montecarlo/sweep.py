@@ -14,7 +14,7 @@ Guarantees:
 - memory is bounded by the chunk: only per-sample metrics and sampled values come back; full
   trajectories only for the ids asked for (`trajectories`, `replay`);
 - a bad sample (invalid parameters, a fall, a non-finite state) gets its status and never
-  touches the others (see `rollout`).
+  touches the others (see `sim.scan`).
 
 Multi-process (e.g. two processes on one machine, or one per host):
 
@@ -68,7 +68,7 @@ class SweepResult(NamedTuple):
     """Per-sample arrays and run facts of one sweep.
 
     samples: dict of numpy arrays, each (n,): sample_id, status, every metric of
-        `rollout.summarize` (metrics.json names), every Params field, and the randomized
+        `sim.scan.summarize` (metrics.json names), every Params field, and the randomized
         disturbance / initial-state quantities.
     """
 

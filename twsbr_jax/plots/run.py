@@ -20,7 +20,7 @@ def save_figure(fig, path) -> None:
 
 
 def plot_run(traj: dict, out_dir, title: str = "", mode: str = "underactuated") -> list[Path]:
-    """Write the standard figures of one trajectory (see `rollout.trajectory_arrays`).
+    """Write the standard figures of one trajectory (see `sim.simulate.trajectory_arrays`).
 
     Returns the paths written.
     """

@@ -176,7 +176,7 @@ def _lean_residual_and_slope(p, a, accel, omega):
 @functools.partial(jax.custom_jvp, nondiff_argnums=(3,))
 def lean_angle(p, accel, omega, iterations: int = 3):
     """Quasi-static lean alpha_d that lets an underactuated robot accelerate at `accel` [m/s^2]
-    while turning at `omega` [rad/s] (CONTROL.md, lean feed-forward).
+    while turning at `omega` [rad/s] (docs/control.md, lean feed-forward).
 
     Solves (rho r m22 + M l cos a) accel + rho r h2 + h3 = 0 with alpha_dot = 0 (rho = 1 when
     the motors react on the body, else 0) by Newton's method from the small-angle solution; a
