@@ -35,6 +35,7 @@ def _case(batch=5, steps=400):
     return cfg, plants, cp, ref, dist
 
 
+@pytest.mark.slow
 def test_numba_matches_jax_rollout_float64(x64):
     cfg, plants, cp, ref, dist = _case()
     cp64, ref64, dist64, pl64 = cast_floats((cp, ref, dist, plants), jnp.float64)
@@ -75,8 +76,9 @@ def test_numba_reference_table_matches_jax_reference(x64):
                 np.testing.assert_allclose(got[i], float(w), rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_checkpointed_rollout_same_forward_and_gradient(x64):
-    from benchmarks import workload as wl
+    from twsbr_jax.benchmarks import workload as wl
 
     outs = []
     for ck in (0, 7):
@@ -88,11 +90,12 @@ def test_checkpointed_rollout_same_forward_and_gradient(x64):
     for a, b in zip(jax.tree.leaves(g0), jax.tree.leaves(g1)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-14)
     with pytest.raises(ValueError, match="checkpoint"):
-        RolloutConfig(steps=10, checkpoint=-1)
+        RolloutConfig(steps=10, controller=tw.PaperController(), checkpoint=-1)
 
 
+@pytest.mark.slow
 def test_bench_pieces_and_report_smoke(x64, tmp_path):
-    from benchmarks import report, suite
+    from twsbr_jax.benchmarks import report, suite
 
     jx = suite.jax_throughput(4, 20, jnp.float32, repeats=1)
     nb = suite.numba_throughput(4, 20, repeats=1)
@@ -127,7 +130,7 @@ def test_bench_pieces_and_report_smoke(x64, tmp_path):
     assert "numba" in md.read_text() and png.stat().st_size > 1000
     # with the Monte Carlo rows (one real, measured in its own process), the report gains their
     # table and the figure its fourth panel
-    from benchmarks import montecarlo_scale
+    from twsbr_jax.benchmarks import montecarlo_scale
 
     rows = montecarlo_scale.measure([16], duration=0.5)
     assert rows[0]["samples"] == 16 and rows[0]["samples_per_second"] > 0 and rows[0]["success_rate"] == 1.0
@@ -141,10 +144,10 @@ def test_bench_pieces_and_report_smoke(x64, tmp_path):
 def test_bench_without_numba_exits_2_before_any_work(tmp_path, monkeypatch, capsys):
     import importlib.util
 
-    from twsbr_jax.cli import options as cli
+    from twsbr_jax.cli.main import main
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))
     out = tmp_path / "b"
-    assert cli.main(["bench", "--quick", "--out", str(out)]) == 2
+    assert main(["bench", "--quick", "--out", str(out)]) == 2
     assert "numba is not installed" in capsys.readouterr().err and not out.exists()

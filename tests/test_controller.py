@@ -39,6 +39,7 @@ def _fa_run(plant, nominal, switching, dt):
     return _lyapunov(nominal, res.trajectory, tw.Gains.default(nominal), dt)
 
 
+@pytest.mark.slow
 def test_lyapunov_function_never_increases_in_fully_actuated_mode(x64):
     p = tw.Params.paper()
     # Boundary-layer switching: V_dot = -r^T Kp r - sum Kr r sat(r/phi) <= 0 holds exactly,
@@ -187,6 +188,7 @@ def test_infeasible_tilt_reference_is_rejected_in_underactuated_mode():
     assert abs(float(m["final_tilt_rad"]) - 1.57) < 0.01
 
 
+@pytest.mark.slow
 def test_disturbances_are_applied_and_noise_is_seeded():
     p = tw.Params.paper()
     from twsbr_jax.scenarios.disturbances import named
@@ -279,6 +281,7 @@ def test_cli_bad_gains_file(tmp_path):
     assert r.returncode == 2 and "Gains.c" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_simulate_writes_results(tmp_path):
     out = tmp_path / "run"
     r = _cli("simulate", "--scenario", "turn", "--duration", "3", "--out", str(out))
@@ -295,6 +298,7 @@ def test_cli_simulate_writes_results(tmp_path):
         assert (out / png).stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
     # Zero position error used to give sqrt'(0) = inf -> NaN gradients (float32 Monte Carlo
     # sensitivities). At rest on a set-point the error stays exactly 0 at every step.
@@ -321,6 +325,7 @@ def test_gradient_is_finite_when_the_robot_starts_on_its_reference():
     assert np.isfinite(g) and g != 0.0
 
 
+@pytest.mark.slow
 def test_vmap_of_grad_equals_a_loop_of_grads(x64):
     # The rollout copies the gains per robot so that reverse mode accumulates their cotangents
     # inside the loop (sim/scan.py); batching must not change any robot's gradient. Four robots

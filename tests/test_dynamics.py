@@ -273,6 +273,7 @@ def test_float32_and_float64_agree_on_a_balancing_run():
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_jit_and_no_jit_agree():
     p = tw.Params.twipr()
     kw = dict(duration=0.03, alpha0=0.05, save_every=5, dtype=jnp.float64)
@@ -361,6 +362,7 @@ def test_body_reaction_option_changes_the_input_matrix():
     np.testing.assert_allclose(a[:2], b[:2])
 
 
+@pytest.mark.slow
 def test_zero_order_hold_with_substeps():
     # Control period 2 ms in both runs: integrating it in 2 x 1 ms or 4 x 0.5 ms RK4 steps must
     # agree to RK4's accuracy, while a 1 ms control period gives a visibly different run.

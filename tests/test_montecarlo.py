@@ -79,6 +79,7 @@ def _finish(procs):
         assert p.returncode == 0, out
 
 
+@pytest.mark.slow
 def test_ids_bit_identical_with_1_and_2_xla_host_devices(tmp_path, sweeps):
     """XLA_FLAGS=--xla_force_host_platform_device_count=1 in a fresh process vs 2 devices.
 
@@ -202,6 +203,7 @@ def test_sweep_compiles_once(monkeypatch):
     assert not np.array_equal(r.samples["body_mass"], r2.samples["body_mass"])
 
 
+@pytest.mark.slow
 def test_cli_summary_equals_numpy_on_samples_npz_and_replay(x64, tmp_path, exp, sweeps, capsys):
     out = tmp_path / "mc"
     args = ["montecarlo", "--scenario", "setpoint", "--duration", "1", "--samples", "64", "--seed", str(SEED),
@@ -256,6 +258,7 @@ def test_cli_summary_equals_numpy_on_samples_npz_and_replay(x64, tmp_path, exp, 
     assert tr["state"].shape[1] == 8 and tr["t"].size == tr["state"].shape[0]
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences_and_reverse_mode(x64):
     """d rms_position_error / d p by jax.jacfwd through the simulator vs central differences
     of the sweep itself (float64, forced values through the override table), and vs jax.grad."""

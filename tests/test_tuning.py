@@ -27,7 +27,7 @@ PAPER = tw.Params.paper()
 
 
 # ------------------------------------------------------------------ parameterization
-def test_parameterization_keeps_stability_conditions():
+def test_parameterization_keeps_stability_conditions(x64):
     g0 = tw.Gains.default(PAPER)
     gm = GainMap(g0, PAPER)
     cmax = float(tw.critical_c(PAPER))
@@ -61,6 +61,7 @@ def test_named_gains_round_trip(x64, mode):
         np.testing.assert_allclose(back[k], ref[k], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_cvar_helpers(x64):
     x = jnp.arange(1.0, 101.0)
     # mean of the worst 10 of 1..100 is 95.5; the RU estimator at the empirical quantile
@@ -123,6 +124,7 @@ def short_problem(x64_module):
     return Problem(ProblemSpec(objective="nominal", dtype="float64", duration=1.5))
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences(short_problem):
     pr = short_problem
     rng = np.random.default_rng(1)
@@ -160,6 +162,7 @@ def falling_problem(x64_module):
     return _falling_problem()
 
 
+@pytest.mark.slow
 def test_fall_gives_finite_loss_with_useful_gradient(falling_problem):
     pr = falling_problem
     z = jnp.zeros(pr.gmap.size)
@@ -174,6 +177,7 @@ def test_fall_gives_finite_loss_with_useful_gradient(falling_problem):
     assert lower < float(jnp.exp(logv))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["lm", "trf", "lbfgs", "adam"])
 def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     pr = falling_problem
@@ -186,6 +190,7 @@ def test_tuning_from_falling_gains_lowers_loss(falling_problem, method):
     assert 0 < float(g.c) < float(tw.critical_c(pr.nominal))
 
 
+@pytest.mark.slow
 def test_lm_runs_a_float32_problem_beside_float64(x64):
     """A float32 problem with float64 enabled (a float64 nominal tuning and a float32 robust one
     in one process, as in benchmarks/tuning_vs_cmaes.py): optimistix made LM's trust-region state
@@ -207,6 +212,7 @@ def test_default_dtype_follows_the_objective(x64):
         ProblemSpec(dtype="float16")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["lm", "lbfgs"])
 def test_resume_continues_where_it_stopped(short_problem, tmp_path, method):
     pr = short_problem
@@ -225,6 +231,7 @@ def test_resume_continues_where_it_stopped(short_problem, tmp_path, method):
         tune(pr, "adam", 4, out_dir=tmp_path / "b", progress=False, resume=True)
 
 
+@pytest.mark.slow
 def test_box_residuals_are_the_residuals_of_the_box_point(short_problem):
     """The bounded method's residuals (of u) are LM's (of z) at u = Z_MAX tanh(z / Z_MAX), and an
     edge of the box maps back to a finite z with the same gains."""
@@ -261,6 +268,7 @@ def test_compressed_least_squares_is_the_same_problem(x64):
         np.testing.assert_allclose(np.sum((k @ p + f) ** 2), np.sum((jac @ p + r) ** 2), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_trf_reports_loss_and_gradient_as_lm_does(short_problem):
     """TRF's per-iteration loss is sum(rho^2) / scale^2 and its gradient norm |d sum(rho^2)/dz|
     / scale^2 at the point it reports, in the units of LM's, and a converged run ends without a
@@ -334,6 +342,7 @@ def test_solver_thread_steps_stops_and_surfaces_errors():
         _SolverThread(broken).next()
 
 
+@pytest.mark.slow
 def test_cvar_objective_and_heldout_batch_are_disjoint(x64):
     pr = Problem(ProblemSpec(objective="cvar", samples=4, val_samples=3, dtype="float64", duration=0.5, save_every=5))
     tr, va = pr.train_plants.body_mass, pr.val_plants.body_mass
@@ -347,6 +356,7 @@ def test_cvar_objective_and_heldout_batch_are_disjoint(x64):
     np.testing.assert_allclose(float(jnp.sum(r**2)), float(pr.loss_value(z)), rtol=0.05)
 
 
+@pytest.mark.slow
 def test_robots_split_over_devices_give_the_same_objective_gradient_and_residuals(x64):
     """The robot batch is split over the local devices (padded when uneven: 5 robots on 2
     devices): value, gradient, residuals and per-robot evaluation equal the one-device run up to
@@ -368,6 +378,7 @@ def test_robots_split_over_devices_give_the_same_objective_gradient_and_residual
     np.testing.assert_array_equal(e2.status, e1.status)
 
 
+@pytest.mark.slow
 def test_nominal_robot_splits_jacobian_tangents_and_population_over_devices(x64):
     """One robot cannot be split over the devices: TRF's Jacobian tangents and CMA-ES's
     population are, padded when uneven (11 tangents, 5 gain vectors on 2 devices). The same
@@ -389,6 +400,7 @@ def test_nominal_robot_splits_jacobian_tangents_and_population_over_devices(x64)
     np.testing.assert_allclose(np.asarray(p2), np.asarray(p1), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_corner_robots_in_the_training_batch(x64):
     from twsbr_jax.tuning.sampling import plackett_burman_12
 

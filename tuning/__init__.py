@@ -1,5 +1,2 @@
-"""Gradient-based gain tuning on the public twsbr_jax API."""
-
-# First, so that `from twsbr_jax.tuning.problem import Problem` alone, before any jax import, gets
-# twsbr_jax's XLA flags (one host device per core, one-function rollout loops).
-import twsbr_jax  # noqa: F401
+"""Gain tuning on the public twsbr_jax API (installed as `twsbr_jax.tuning`): a `problem.Problem`
+on a Setup, the methods in `methods/`, the driver `optimize.tune`, the `twsbr tune` command."""

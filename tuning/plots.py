@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from twsbr_jax.sim.columns import REF, ST  # noqa: E402
 
 
 def _plt():
@@ -73,9 +74,9 @@ def plot_before_after(before, after, path: Path, labels=("start gains", "tuned g
     gs = fig.add_gridspec(2, 2)
     axp = fig.add_subplot(gs[:, 0])
     ref = after["reference"]
-    axp.plot(ref[:, 0], ref[:, 1], "k-", lw=3, alpha=0.25, label="reference")
+    axp.plot(ref[:, REF["X"]], ref[:, REF["Y"]], "k-", lw=3, alpha=0.25, label="reference")
     for tr, lab, c in ((before, labels[0], "C3"), (after, labels[1], "C0")):
-        axp.plot(tr["state"][:, 0], tr["state"][:, 1], "-", lw=1, color=c, label=lab)
+        axp.plot(tr["state"][:, ST["X"]], tr["state"][:, ST["Y"]], "-", lw=1, color=c, label=lab)
     axp.set_aspect("equal")
     axp.set_xlabel("X [m]")
     axp.set_ylabel("Y [m]")
@@ -93,9 +94,9 @@ def plot_before_after(before, after, path: Path, labels=("start gains", "tuned g
     axe.legend(fontsize=8, loc="lower right")
     axe.grid(True, which="both", alpha=0.3)
     axt = fig.add_subplot(gs[1, 1], sharex=axe)
-    axt.plot(after["t"], after["reference"][:, 4] * 1e3, "k-", lw=3, alpha=0.25, label="lean feed-forward")
+    axt.plot(after["t"], after["reference"][:, REF["alpha"]] * 1e3, "k-", lw=3, alpha=0.25, label="lean feed-forward")
     for tr, lab, c in ((before, labels[0], "C3"), (after, labels[1], "C0")):
-        axt.plot(tr["t"], tr["state"][:, 4] * 1e3, "-", lw=1, color=c, label=lab)
+        axt.plot(tr["t"], tr["state"][:, ST["alpha"]] * 1e3, "-", lw=1, color=c, label=lab)
     axt.set_xlabel("t [s]")
     axt.set_ylabel("tilt alpha [mrad]")
     axt.legend(fontsize=8, loc="upper right")

@@ -150,7 +150,7 @@ class TRF:
         from scipy.optimize import least_squares  # imported by warmup/init, outside the clock
         from threadpoolctl import threadpool_limits
 
-        from .params import Z_MAX
+        from ..params import Z_MAX
 
         if self._solver is None:
             u0 = np.clip(st["u"], -Z_MAX, Z_MAX)

@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from twsbr_jax.sim.status import OK, STATUS_NAMES  # noqa: E402
+from twsbr_jax.sim.columns import REF, ST  # noqa: E402
 
 UNITS = {
     "body_mass": "kg",
@@ -102,14 +103,14 @@ def _bands(ax, t, y, color, name, unit):
 def percentile_bands(trajs: list[dict], path, nominal: dict | None = None) -> None:
     """Percentile bands over time of the tilt and the position error of a subsample."""
     t = trajs[0]["t"]
-    tilt = np.stack([tr["state"][:, 4] for tr in trajs])
+    tilt = np.stack([tr["state"][:, ST["alpha"]] for tr in trajs])
     err = np.stack([tr["position_error"] for tr in trajs])
     n_fail = sum(int(tr["status"][-1] != OK) for tr in trajs)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
     _bands(a1, t, tilt, "tab:blue", "tilt α", "rad")
     _bands(a2, t, err, "tab:purple", "position error", "m")
     if nominal is not None:
-        a1.plot(nominal["t"], nominal["state"][:, 4], "k--", lw=1, label="nominal robot")
+        a1.plot(nominal["t"], nominal["state"][:, ST["alpha"]], "k--", lw=1, label="nominal robot")
         a2.plot(nominal["t"], nominal["position_error"], "k--", lw=1, label="nominal robot")
     a2.set_xlabel("time [s]")
     for a in (a1, a2):
@@ -146,9 +147,9 @@ def success_scatter(samples: dict, fields: list[str], path, metric: str = "max_p
 
 def _traj_axes(axes, tr, color, name, lw=1.2, ls="-"):
     st, ref = tr["state"], tr["reference"]
-    axes[0].plot(st[:, 0], st[:, 1], color=color, lw=lw, ls=ls, label=name)
+    axes[0].plot(st[:, ST["X"]], st[:, ST["Y"]], color=color, lw=lw, ls=ls, label=name)
     axes[1].plot(tr["t"], tr["position_error"], color=color, lw=lw, ls=ls, label=name)
-    axes[2].plot(tr["t"], st[:, 4], color=color, lw=lw, ls=ls, label=name)
+    axes[2].plot(tr["t"], st[:, ST["alpha"]], color=color, lw=lw, ls=ls, label=name)
     return ref
 
 
@@ -165,7 +166,7 @@ def worst_replays(trajs: list[dict], path, nominal: dict | None = None, metric: 
     if nominal is not None:
         ref = _traj_axes(axes, nominal, "0.3", "nominal robot", lw=1.0, ls="--")
     if ref is not None:
-        axes[0].plot(ref[:, 0], ref[:, 1], "k:", lw=1, label="reference")
+        axes[0].plot(ref[:, REF["X"]], ref[:, REF["Y"]], "k:", lw=1, label="reference")
     axes[0].set_xlabel("X [m]")
     axes[0].set_ylabel("Y [m]")
     axes[0].set_aspect("equal", adjustable="datalim")
@@ -222,7 +223,7 @@ def replay_plot(tr: dict, path, nominal: dict | None = None) -> None:
     ref = _traj_axes(ax, tr, "tab:red", f"sample {tr['sample_id']} ({status})")
     if nominal is not None:
         _traj_axes(ax, nominal, "0.3", "nominal robot", lw=1.0, ls="--")
-    ax[0].plot(ref[:, 0], ref[:, 1], "k:", lw=1, label="reference")
+    ax[0].plot(ref[:, REF["X"]], ref[:, REF["Y"]], "k:", lw=1, label="reference")
     ax[0].set_xlabel("X [m]")
     ax[0].set_ylabel("Y [m]")
     ax[0].set_aspect("equal", adjustable="datalim")

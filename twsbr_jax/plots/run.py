@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from twsbr_jax.io import write_atomic  # noqa: E402
+from twsbr_jax.sim.columns import REF, ST  # noqa: E402
 
 
 def save_figure(fig, path) -> None:
@@ -30,9 +31,9 @@ def plot_run(traj: dict, out_dir, title: str = "", mode: str = "underactuated") 
     paths = []
 
     fig, ax = plt.subplots(figsize=(6, 5))
-    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="reference")
-    ax.plot(st[:, 0], st[:, 1], "C0", lw=1.2, label="robot")
-    ax.plot(st[0, 0], st[0, 1], "go", label="start")
+    ax.plot(ref[:, REF["X"]], ref[:, REF["Y"]], "k--", lw=1.5, label="reference")
+    ax.plot(st[:, ST["X"]], st[:, ST["Y"]], "C0", lw=1.2, label="robot")
+    ax.plot(st[0, ST["X"]], st[0, ST["Y"]], "go", label="start")
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -43,14 +44,14 @@ def plot_run(traj: dict, out_dir, title: str = "", mode: str = "underactuated") 
     save_figure(fig, paths[-1])
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
-    axes[0].plot(t, st[:, 4], "C0", label="tilt alpha")
-    axes[0].plot(t, ref[:, 4], "k--", lw=1, label="alpha_d (lean feed-forward / set-point)")
+    axes[0].plot(t, st[:, ST["alpha"]], "C0", label="tilt alpha")
+    axes[0].plot(t, ref[:, REF["alpha"]], "k--", lw=1, label="alpha_d (lean feed-forward / set-point)")
     axes[0].set_ylabel("tilt [rad]")
-    axes[1].plot(t, st[:, 2], "C0", label="heading theta")
-    axes[1].plot(t, ref[:, 2], "k--", lw=1, label="theta_d")
+    axes[1].plot(t, st[:, ST["theta"]], "C0", label="heading theta")
+    axes[1].plot(t, ref[:, REF["theta"]], "k--", lw=1, label="theta_d")
     axes[1].set_ylabel("heading [rad]")
-    axes[2].plot(t, st[:, 3], "C0", label="distance s")
-    axes[2].plot(t, ref[:, 3], "k--", lw=1, label="s_d")
+    axes[2].plot(t, st[:, ST["s"]], "C0", label="distance s")
+    axes[2].plot(t, ref[:, REF["s"]], "k--", lw=1, label="s_d")
     axes[2].set_ylabel("distance [m]")
     axes[2].set_xlabel("time [s]")
     for a in axes:
@@ -69,13 +70,18 @@ def plot_run(traj: dict, out_dir, title: str = "", mode: str = "underactuated") 
         axes[0].plot(t, tq[:, 0], label="tau_R (right)")
         axes[0].plot(t, tq[:, 1], label="tau_L (left)")
         axes[0].set_ylabel("wheel torque [N m]")
-    axes[1].plot(t, sl[:, 0], label="r_theta [rad/s]")
-    if mode == "fully-actuated":
-        axes[1].plot(t, sl[:, 1], label="r_s [m/s]")
-        axes[1].plot(t, sl[:, 2], label="r_alpha [rad/s]")
-    else:
-        axes[1].plot(t, sl[:, 3], label="sigma = r_alpha + c r_s")
-    axes[1].set_ylabel("sliding variable")
+    if sl.shape[1] == 4:  # the paper law's sliding variables (r_theta, r_s, r_alpha, sigma)
+        axes[1].plot(t, sl[:, 0], label="r_theta [rad/s]")
+        if mode == "fully-actuated":
+            axes[1].plot(t, sl[:, 1], label="r_s [m/s]")
+            axes[1].plot(t, sl[:, 2], label="r_alpha [rad/s]")
+        else:
+            axes[1].plot(t, sl[:, 3], label="sigma = r_alpha + c r_s")
+        axes[1].set_ylabel("sliding variable")
+    else:  # another controller's diagnostics, whatever they are
+        for i in range(sl.shape[1]):
+            axes[1].plot(t, sl[:, i], label=f"controller info[{i}]")
+        axes[1].set_ylabel("controller diagnostics")
     axes[2].plot(t, err * 1e3, "C3", label="|(X, Y) - (X_d, Y_d)|")
     axes[2].set_ylabel("position error [mm]")
     axes[2].set_xlabel("time [s]")

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from twsbr_jax.model.integrators import State
+from twsbr_jax.sim.columns import REF, REFERENCE_COLUMNS, ST, STATE_COLUMNS
 from twsbr_jax.sim.scan import Record, RefRecord, rollout, summarize
 from twsbr_jax.sim.setup import RolloutConfig, Setup, make_setup
 
@@ -47,8 +48,8 @@ def simulate(setup: Setup | None = None, reference=None, *, save_every: int = 10
 def trajectory_arrays(cfg: RolloutConfig, x0: State, reference, recs: Record) -> dict:
     """Records as named numpy arrays, with t = 0 prepended.
 
-    Columns: state (n, 8) in `State` order (X, Y, theta, s, alpha, omega, v, alpha_dot; see
-    `column`), reference (n, 5) in `RefRecord` order (X, Y, theta, s, alpha), torque (n, 3),
+    Columns: state (n, 8) in `State` order (X, Y, theta, s, alpha, omega, v, alpha_dot), reference
+    (n, 5) in `RefRecord` order (X, Y, theta, s, alpha): see `sim.columns`; torque (n, 3),
     sliding (n, k) the controller's diagnostics, status (n,), position_error (n,) [m].
     """
     n = cfg.steps // cfg.save_every
@@ -77,11 +78,9 @@ def trajectory_arrays(cfg: RolloutConfig, x0: State, reference, recs: Record) ->
     }
 
 
-STATE_COLUMNS = State._fields
-REFERENCE_COLUMNS = RefRecord._fields
+assert State._fields == STATE_COLUMNS and RefRecord._fields == REFERENCE_COLUMNS  # one order
 
 
 def column(name: str, table: str = "state") -> int:
     """Index of a named column of a trajectory's `state` or `reference` array."""
-    cols = STATE_COLUMNS if table == "state" else REFERENCE_COLUMNS
-    return cols.index(name)
+    return (ST if table == "state" else REF)[name]
