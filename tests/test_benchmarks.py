@@ -59,6 +59,7 @@ def test_numba_matches_jax_rollout_float64(x64):
     np.testing.assert_allclose(mp, m1, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_numba_reference_table_matches_jax_reference(x64):
     from twsbr_jax.sim.reference_table import reference_sample
 

@@ -54,6 +54,7 @@ def test_lyapunov_function_never_increases_in_fully_actuated_mode(x64):
     assert rises[0] > 1.5 * rises[1] > 2.25 * rises[2]
 
 
+@pytest.mark.slow
 def test_lyapunov_check_detects_model_error(x64):
     # Negative control: a plant 30 % off the nominal model breaks V_dot <= 0 visibly, so the
     # check above is able to fail.
@@ -97,6 +98,7 @@ def test_critical_c_matches_design_values():
     assert float(tw.sigma_gain(tw.Params.paper(), 4.0)) < 0
 
 
+@pytest.mark.slow
 def test_figure_eight_with_and_without_lean_feedforward():
     p = tw.Params.paper()
     with_ff = tw.simulate(p, tw.Figure8(), duration=40.0, save_every=0).metrics
@@ -108,6 +110,7 @@ def test_figure_eight_with_and_without_lean_feedforward():
     assert e_no > 5 * e_ff
 
 
+@pytest.mark.slow
 def test_lqr_baseline_balances():
     p = tw.Params.paper()
     m = tw.simulate(p, tw.SetPoint(heading=1.0, distance=0.5), controller="lqr", alpha0=0.1, duration=15.0, save_every=0).metrics
@@ -156,6 +159,7 @@ def test_lean_angle_balances_the_unactuated_combination():
     assert alpha > 0  # accelerating forward means leaning forward
 
 
+@pytest.mark.slow
 def test_lean_angle_derivatives_match_finite_differences(x64):
     """lean_angle differentiates by the implicit function theorem (custom_jvp): its first and
     second derivatives in accel and omega, and its derivative in a model parameter, against

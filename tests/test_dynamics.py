@@ -200,6 +200,7 @@ def test_coriolis_factorization_and_skew_symmetry():
         np.testing.assert_allclose(n + n.T, 0.0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_upright_rest_is_an_equilibrium():
     for p in (tw.Params.paper(), tw.Params.twipr(), tw.Params.nxtway()):
         acc = tw.accelerations(p, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2))
@@ -262,6 +263,7 @@ def test_linearization_matches_hand_derivation(reaction):
 
 
 # ----------------------------------------------------------------- rollout behaviour
+@pytest.mark.slow
 def test_float32_and_float64_agree_on_a_balancing_run():
     p = tw.Params.paper()
     kw = dict(duration=2.0, alpha0=0.1, save_every=10)
@@ -285,6 +287,7 @@ def test_jit_and_no_jit_agree():
         np.testing.assert_allclose(a.metrics[k], b.metrics[k], rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_fall_reports_fell_with_a_finite_trajectory():
     # Motors too weak to catch a 0.3 rad tilt: saturation makes the robot fall.
     p = tw.Params.paper(torque_limit=0.05)
@@ -299,6 +302,7 @@ def test_fall_reports_fell_with_a_finite_trajectory():
     np.testing.assert_array_equal(st[fell_at:], np.broadcast_to(st[fell_at], st[fell_at:].shape))  # ...then frozen
 
 
+@pytest.mark.slow
 def test_non_finite_gain_is_reported_and_never_poisons_the_batch():
     """A robot whose (traced, unvalidated) gain is NaN ends NONFINITE with finite metrics; the
     other robot of the batch runs exactly as it does alone."""

@@ -121,6 +121,7 @@ def test_two_processes_with_jax_distributed_match_one_process(tmp_path, sweeps):
         np.testing.assert_array_equal(r[k], v, err_msg=k)
 
 
+@pytest.mark.slow
 def test_replay_reproduces_sweep_metrics_exactly(exp, sweeps):
     s = sweeps["c64"].samples
     for sid in (5, 50):
@@ -149,6 +150,7 @@ def _no_nan(obj, where="summary"):
         assert math.isfinite(obj), where
 
 
+@pytest.mark.slow
 def test_poisoned_samples_are_contained_and_excluded(x64, exp, sweeps):
     clean = sweeps["c64"].samples
     poison = {5: {"body_mass": float("nan")}, 9: {"wheel_mass": -0.3}}
@@ -181,6 +183,7 @@ def test_fell_samples_are_reported_and_listed_first(exp):
     assert all(np.isfinite(s[k][fell]).all() for k in mc.metric_names(s))  # frozen, not NaN
 
 
+@pytest.mark.slow
 def test_sweep_compiles_once(monkeypatch):
     from twsbr_jax.montecarlo import experiment as mc_experiment
 
@@ -393,6 +396,7 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
     assert len(err.splitlines()) == 1 and needle in err, err
 
 
+@pytest.mark.slow
 def test_a_sample_is_the_same_robot_in_float32_and_float64(x64):
     """A float32 study's sample i replayed or validated in float64 is the same robot (and sees
     the same measurement noise), to float32 rounding of its draws: jax.random's float64 draws use

@@ -297,6 +297,7 @@ def test_trf_reports_loss_and_gradient_as_lm_does(short_problem):
     assert h[-1]["gains"] != h[-2]["gains"] and all(r["grad_norm"] is not None for r in h[1:])
 
 
+@pytest.mark.slow
 def test_trf_resume_restarts_from_the_checkpointed_point(short_problem, tmp_path):
     """TRF's trust radius lives inside scipy, so a resumed run restarts the solver at the saved
     point: the history up to the checkpoint is kept as it was and the loss never rises after it
