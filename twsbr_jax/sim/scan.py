@@ -112,6 +112,24 @@ def _floating_leaves(tree):
     return [v for v in jax.tree.leaves(tree) if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
 
 
+def _tuned_part(cparams):
+    """The controller params but a `nominal` field (the controller's model of the robot, one for
+    the whole batch): what the per-robot copies and the start carry's tangents are made of."""
+    if hasattr(cparams, "_fields") and "nominal" in cparams._fields:
+        return tuple(getattr(cparams, f) for f in cparams._fields if f != "nominal")
+    return cparams
+
+
+def _per_robot_copy(cparams, per_robot):
+    """`cparams` with every floating leaf of `_tuned_part` plus a batched zero. Copying the shared
+    nominal model too would batch the controller's model terms for nothing (and, measured, change
+    the last float32 bits of the bench's work through XLA's fusion)."""
+    add = lambda g: g + per_robot if jnp.issubdtype(jnp.result_type(g), jnp.floating) else g  # noqa: E731
+    if hasattr(cparams, "_fields") and "nominal" in cparams._fields:
+        return cparams._replace(**{f: jax.tree.map(add, getattr(cparams, f)) for f in cparams._fields if f != "nominal"})
+    return jax.tree.map(add, cparams)
+
+
 def rollout(cfg: RolloutConfig, data: SetupData):
     """Simulate one robot. Pure; jit with `cfg` static, vmap over any leaf of `data`.
 
@@ -136,8 +154,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
     # sums over the batch once, after it, instead of two reduction kernels per gain and step (42
     # of the 239 kernels of a backward step, measured).
     per_robot = jax.lax.stop_gradient(0 * plant.body_mass)
-    cparams = jax.tree.map(
-        lambda g: g + per_robot if jnp.issubdtype(jnp.result_type(g), jnp.floating) else g, cparams)
+    cparams = _per_robot_copy(cparams, per_robot)
 
     def control_step(carry: Carry, row: RefRow):
         x, k = carry.x, carry.k
@@ -213,7 +230,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
     # select rather than 0 * gain, so that a non-finite gain (a bad sample) cannot make the start
     # itself NaN.
     zero = per_robot.astype(dtype)
-    zero_g = zero + jnp.where(False, sum(jnp.sum(v) for v in _floating_leaves(cparams)), 0.0).astype(dtype)
+    zero_g = zero + jnp.where(False, sum(jnp.sum(v) for v in _floating_leaves(_tuned_part(cparams))), 0.0).astype(dtype)
     x0 = State(*(jnp.asarray(v, dtype) + zero_g for v in x0))
     px, py = reference.start()
     cstate0 = jax.tree.map(lambda v: jnp.asarray(v, dtype) + zero_g, ctrl.init(cparams, dtype))
