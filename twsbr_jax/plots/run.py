@@ -88,7 +88,8 @@ def plot_run(traj: dict, out_dir, title: str = "", mode: str = "underactuated") 
     for a in axes:
         a.legend(loc="best", fontsize=8)
         a.grid(alpha=0.3)
-    axes[0].set_title(f"{title}: inputs, sliding variables, error" if title else "inputs, sliding variables, error")
+    what = "inputs, sliding variables, error" if sl.shape[1] == 4 else "inputs, controller diagnostics, error"
+    axes[0].set_title(f"{title}: {what}" if title else what)
     paths.append(out_dir / "control.png")
     save_figure(fig, paths[-1])
     return paths
