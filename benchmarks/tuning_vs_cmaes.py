@@ -83,7 +83,11 @@ def _seed_ratios(curve, seeds):
 @functools.lru_cache(maxsize=None)
 def _problem(spec: ProblemSpec) -> Problem:
     """One Problem per spec: building one samples its robots, and its jitted functions compile
-    on first use, so the re-evaluations below share them."""
+    on first use, so the re-evaluations below share them. A float64 problem switches x64 on for
+    this process (as the library did before it stopped doing so behind the caller's back), at
+    the moment the first one is built, so the float32 runs before it keep a float32-only process."""
+    if spec.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
     return Problem(spec)
 
 
@@ -251,7 +255,7 @@ def robustness(spec_nom, spec_cvar, z_nom, z_cvar: dict, g0, n_eval, seed, log):
             success_rate=float(np.mean(ok)),
             cvar90_loss=float(np.mean(np.sort(ev.losses)[-max(1, int(round(0.1 * len(ev.losses)))):])),
             nominal_max_error_after_settle_m=float(
-                tw.simulate(tw.Params.paper(), pr.reference, gains=gains, switching=spec_cvar.switching,
+                tw.simulate(tw.Params.paper(), pr.setup.data.reference, gains=gains, switching=spec_cvar.switching,
                             duration=40.0, save_every=0).metrics["max_position_error_after_settle_m"]),
         )
         log(f"[robustness] {label}: {out[label]['p95_max_error_after_settle_m'] * 1e3:.3f} mm p95 (inf: a fall), "
