@@ -267,11 +267,19 @@ def _cli(*args, cwd=None):
         (["--scenario", "figure8", "--mode", "magic"], "magic"),
     ],
 )
-def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path):
-    r = _cli("simulate", *args, "--out", str(tmp_path / "o"), "--no-plots")
-    assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln]
-    assert len(lines) == 1, r.stderr
+def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):
+    # In this process (a fresh one per case cost 3-5 s of jax import each); the exit status of a
+    # real process is checked by test_cli_bad_gains_file.
+    from twsbr_jax.cli.main import main
+
+    try:
+        status = main(["simulate", *args, "--out", str(tmp_path / "o"), "--no-plots"])
+    except SystemExit as e:  # argparse's own errors
+        status = e.code
+    err = capsys.readouterr().err
+    assert status == 2, err
+    lines = [ln for ln in err.strip().splitlines() if ln]
+    assert len(lines) == 1, err
     assert needle in lines[0]
     assert not (tmp_path / "o" / "metrics.json").exists()
 
