@@ -3,7 +3,6 @@ markdown table DIR/bench.md and the plot DIR/bench.png."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
 
 def add_arguments(parser) -> None:
@@ -14,7 +13,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import importlib.util
 
-    from twsbr_jax.cli.options import UserError
+    from twsbr_jax.cli.options import UserError, prepare_out
     from twsbr_jax.io import write_json_atomic
 
     from .report import write_report
@@ -22,8 +21,7 @@ def run(args) -> int:
 
     if importlib.util.find_spec("numba") is None:  # the native baseline: fail before any work
         raise UserError("numba is not installed; the benchmarks need it: pip install -e '.[bench]'")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(args.out)
     res = run_suite(quick=args.quick)
     write_json_atomic(out / "bench.json", res)
     md, png = write_report(out)

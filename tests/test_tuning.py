@@ -254,7 +254,7 @@ def test_compressed_least_squares_is_the_same_problem(x64):
     the same gradient and the same Gauss-Newton model |K p + f|^2 = |J p + r|^2, also when J has
     a zero column and columns scaled over 10 decades (as the tuning Jacobians are). rtol 1e-10:
     float64, the model's value is carried by its large directions."""
-    from twsbr_jax.tuning.optimize import compress_least_squares
+    from twsbr_jax.tuning.methods.trf import compress_least_squares
 
     rng = np.random.default_rng(3)
     jac = rng.normal(size=(3000, 11)) * np.logspace(0, -10, 11)
@@ -273,7 +273,7 @@ def test_trf_reports_loss_and_gradient_as_lm_does(short_problem):
     """TRF's per-iteration loss is sum(rho^2) / scale^2 and its gradient norm |d sum(rho^2)/dz|
     / scale^2 at the point it reports, in the units of LM's, and a converged run ends without a
     repeated last record."""
-    from twsbr_jax.tuning.optimize import TRF
+    from twsbr_jax.tuning.methods.trf import TRF
 
     pr = short_problem
     m = TRF(pr)
@@ -316,7 +316,7 @@ def test_trf_resume_restarts_from_the_checkpointed_point(short_problem, tmp_path
 def test_solver_thread_steps_stops_and_surfaces_errors():
     """The worker thread that lets scipy own its loop: one iteration per next(), close() ends a
     solve that is still running, and an exception in the solver reaches the caller."""
-    from twsbr_jax.tuning.optimize import _SolverThread
+    from twsbr_jax.tuning.methods.trf import _SolverThread
 
     seen = []
 

@@ -12,34 +12,21 @@ import math
 import shlex
 import sys
 import time
-from pathlib import Path
 
-from twsbr_jax.cli.options import UserError, add_common, build_setup, positive_int, setup_options
-
-
-def _fraction(text: str) -> float:
-    import argparse
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (0.0 <= v < 1.0):
-        raise argparse.ArgumentTypeError(f"{text!r} must lie in [0, 1)")
-    return v
+from twsbr_jax.cli.options import UserError, add_common, build_setup, fraction, positive_int, prepare_out, setup_options
 
 
 def _level(text: str) -> float:
     import argparse
 
-    v = _fraction(text)
+    v = fraction(text)
     if v <= 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} must lie in (0, 1)")
     return v
 
 
 def add_arguments(p) -> None:
-    from .optimize import DEFAULTS, METHODS
+    from .methods import DEFAULTS, METHODS
     from .problem import OBJECTIVES
 
     add_common(p, scenario_default="figure8")
@@ -54,7 +41,7 @@ def add_arguments(p) -> None:
                         "(Plackett-Burman design and mirror); the held-out robots stay random. Default for mean "
                         "and cvar: min(12, samples) (without corners a robust tuner overfits its random draws)")
     p.add_argument("--val-samples", type=positive_int, default=128, help="held-out validation robots (mean, cvar)")
-    p.add_argument("--uncertainty", type=_fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
+    p.add_argument("--uncertainty", type=fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
     p.add_argument("--cvar-level", type=_level, default=0.9, help="CVaR level: mean of the worst (1 - level) fraction")
     p.add_argument("--iterations", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=0)
@@ -102,7 +89,7 @@ def run(args) -> int:
     args.dtype = resolve_dtype(args.objective, args.dtype)
     opts = setup_options(args)
     scen = opts["scenario"]
-    out = Path(args.out)
+    out = prepare_out(args.out)
     if sys.argv[1:2] == ["tune"]:
         command = "twsbr " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     else:  # called as a function (tests): no command line to record

@@ -32,9 +32,7 @@ import numpy as np
 
 from twsbr_jax.io import write_atomic
 
-from .methods import DEFAULTS, METHODS, default_method, make_method  # noqa: F401  (the public names)
-from .methods.lm import LM  # noqa: F401
-from .methods.trf import TRF, _SolverThread, compress_least_squares  # noqa: F401
+from .methods import default_method, make_method
 from .problem import Problem
 
 CHECKPOINT = "checkpoint.pkl"

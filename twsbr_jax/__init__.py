@@ -25,7 +25,8 @@ _EXPORTS = {
     "twsbr_jax.control.paper": ("PaperController", "ControllerParams", "make_controller"),
     "twsbr_jax.control.lqr": ("LQRController", "LQRParams", "lqr_gain", "upright_linearization"),
     "twsbr_jax.sim.setup": ("Setup", "SetupData", "RolloutConfig", "make_setup", "initial_state"),
-    "twsbr_jax.sim.scan": ("rollout", "summarize", "Record", "OK", "FELL", "NONFINITE", "INVALID", "STATUS_NAMES"),
+    "twsbr_jax.sim.scan": ("rollout", "summarize", "Record"),
+    "twsbr_jax.sim.status": ("OK", "FELL", "NONFINITE", "INVALID", "STATUS_NAMES"),
     "twsbr_jax.sim.simulate": ("simulate", "SimResult", "column"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}

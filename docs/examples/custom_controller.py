@@ -31,7 +31,6 @@ import twsbr_jax as tw
 tw.configure()  # before jax is imported: one XLA host device per core
 
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 from twsbr_jax import montecarlo as mc  # noqa: E402
 from twsbr_jax.tuning.optimize import tune  # noqa: E402

@@ -18,17 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twsbr_jax.cli.options import UserError, add_common, build_setup, positive_int
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (v >= 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"{text!r} must be finite and >= 0")
-    return v
+from twsbr_jax.cli.options import UserError, add_common, build_setup, fraction, positive_int, prepare_out
 
 
 def _non_negative_int(text: str) -> int:
@@ -58,7 +48,7 @@ def _sample_id(text: str) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common(p)
     p.add_argument("--samples", type=positive_int, default=1000, help="number of sampled robots (ids 0..N-1)")
-    p.add_argument("--uncertainty", type=_non_negative_float, default=0.2,
+    p.add_argument("--uncertainty", type=fraction, default=0.2,
                    help="relative half-width of the uniform spread on masses, inertias, lengths and friction "
                         "(0.2 = +-20 %%)")
     p.add_argument("--uncertainty-file", default=None, metavar="F.toml",
@@ -136,7 +126,7 @@ def run(args) -> int:
     setup = build_setup(args)
     spec = _spec(args)
     exp = mc.make_experiment(setup, spec=spec)
-    out = Path(args.out)
+    out = prepare_out(args.out) if jax.process_index() == 0 else Path(args.out)
     if args.replay is not None:
         return _replay(args, setup, exp, out)
 

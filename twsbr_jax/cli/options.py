@@ -45,6 +45,42 @@ def positive_int(text: str) -> int:
     return v
 
 
+# The longest run a command accepts without --max-steps: 10^7 control steps (a robot-hour at
+# 1 kHz is 3.6e6; 10^7 steps of one robot take about 10 s to 1 min here). Past it a typo such as
+# --duration 1e6 would run for hours, and --dt 1e-300 would overflow.
+MAX_STEPS = 10_000_000
+
+
+def fraction(text: str) -> float:
+    """A relative spread in [0, 1): 1 (100 %) or more makes masses zero or negative."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 <= v < 1.0):
+        raise argparse.ArgumentTypeError(f"{text!r} must lie in [0, 1) (a spread of 100 % or more makes masses <= 0)")
+    return v
+
+
+def prepare_out(path) -> Path:
+    """--out as a directory that exists and takes files, checked before any work (a probe file
+    is written and removed); UserError naming it otherwise."""
+    import os
+    import tempfile
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {str(out)!r} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise UserError(f"--out {str(out)!r} is not a writable directory: {e.strerror or e}") from None
+    return out
+
+
 def add_common(p: argparse.ArgumentParser, *, scenario_default: str | None = None) -> None:
     """Options shared by simulate, montecarlo and tune (docs/architecture.md)."""
     from twsbr_jax.scenarios.named import SCENARIOS
@@ -63,6 +99,8 @@ def add_common(p: argparse.ArgumentParser, *, scenario_default: str | None = Non
     p.add_argument("--duration", type=positive_float, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--dt", type=positive_float, default=1e-3, help="integration and control step [s]")
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    p.add_argument("--max-steps", type=positive_int, default=MAX_STEPS,
+                   help=f"refuse runs longer than this many control steps per robot (default {MAX_STEPS:.0e})")
 
 
 def resolve_gains(spec: str, nominal, mode: str):
@@ -99,6 +137,10 @@ def setup_options(args) -> dict:
         plant = nominal.replace(**changes) if changes else nominal
         refp = dict(parse_assignment(a, "--ref-param") for a in args.ref_param)
         scen = scenario(args.scenario, refp, args.duration)
+        steps = scen.duration / args.dt
+        if not steps <= args.max_steps:
+            raise UserError(f"--duration {scen.duration:g} s at --dt {args.dt:g} s is {steps:.3g} steps per robot, "
+                            f"more than --max-steps {args.max_steps} (pass a larger --max-steps to run it)")
         gains = resolve_gains(args.gains, nominal, args.mode) if args.controller == "paper" else None
         return dict(
             plant=plant, reference=scen.reference, nominal=nominal, controller=args.controller, gains=gains,

@@ -95,7 +95,7 @@ def markdown_table(rows) -> str:
 def run(args) -> int:
     from twsbr_jax.io import write_atomic
 
-    out = Path(args.out)
+    out = cli.prepare_out(args.out)
     t0 = time.perf_counter()
     try:
         rows = run_cases(args.gains, out)

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
+import sys
 import time
-from pathlib import Path
-
-import numpy as np
 
 from twsbr_jax.cli import options as cli
 
@@ -34,11 +32,11 @@ def run(args) -> int:
 
     opts = cli.setup_options(args)
     setup = cli.build_setup(args, opts, save_every=args.save_every)
+    out = cli.prepare_out(args.out)
     cfg = setup.config
     t0 = time.perf_counter()
     res = simulate(setup)
     wall = time.perf_counter() - t0
-    out = Path(args.out)
     rec = metrics_record(res.metrics)
     rec.update(
         scenario=setup.name,
@@ -65,4 +63,9 @@ def run(args) -> int:
         f"max |tilt| {rec['max_abs_tilt_rad']:.3f} rad, max |torque| {rec['max_abs_torque_Nm']:.3f} N m"
     )
     print(f"wrote {out / 'metrics.json'}, {out / 'trajectory.npz'}" + (f" and {len(plots)} figures" if plots else ""))
-    return 0 if np.isfinite(rec["max_position_error_m"]) else 1
+    if rec["status"] in ("nonfinite", "invalid"):
+        why = ("the state went non-finite (the metrics stop at the last finite step)" if rec["status"] == "nonfinite"
+               else "the plant's parameters are invalid (nothing was simulated for them)")
+        sys.stderr.write(f"twsbr simulate: run failed: status {rec['status']}: {why}\n")
+        return 1
+    return 0

@@ -114,6 +114,10 @@ class Spread:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"spread {name}={v!r} must be a finite number >= 0")
+        if self.rel >= 1.0:
+            # uniform: masses down to (1 - rel) x nominal, i.e. zero or negative; normal: a
+            # standard deviation of the whole value. Clipping would hide it: refused everywhere.
+            raise ValueError(f"relative spread rel={self.rel!r} must be < 1 (100 %): it makes masses zero or negative")
         object.__setattr__(self, "rel", float(self.rel))
         object.__setattr__(self, "abs", float(self.abs))
 

@@ -30,7 +30,7 @@ from twsbr_jax.scenarios.disturbances import Disturbance
 from twsbr_jax.sim.reference_table import REF_BLOCK, RefRow, reference_rows
 from twsbr_jax.sim.setup import RolloutConfig, SetupData
 
-from twsbr_jax.sim.status import FELL, INVALID, NONFINITE, OK, STATUS_NAMES  # noqa: F401  (re-exported)
+from twsbr_jax.sim.status import FELL, INVALID, NONFINITE, OK
 
 
 class Metrics(NamedTuple):
