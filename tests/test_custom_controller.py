@@ -69,3 +69,17 @@ def test_seam_refuses_what_it_cannot_run():
             tw.make_setup(tw.Params.paper(), tw.SetPoint(), controller=bad, controller_params=mod.PIDGains())
     with pytest.raises(ValueError, match="controller_params"):
         tw.make_setup(tw.Params.paper(), tw.SetPoint(), controller=mod.CascadedPID())
+
+
+def test_tuner_tunes_a_controllers_own_gains_never_its_model():
+    from twsbr_jax.tuning.params import PytreeMap
+
+    _, params = tw.make_controller(tw.Params.paper())  # (nominal Params, Gains)
+    names = PytreeMap(params).names
+    assert "gains.kp[0]" in names and not any(n.startswith("nominal") for n in names)
+    _, lqr = tw.make_controller(tw.Params.paper(), kind="lqr")  # its only number is a matrix
+    with pytest.raises(ValueError, match="no positive scalar"):
+        PytreeMap(lqr)
+    mod = _example()
+    pm = PytreeMap(mod.PIDGains())
+    assert pm.size == 7 and pm.named(pm.encode(mod.PIDGains(kp_tilt=30.0)))["kp_tilt"] == pytest.approx(30.0)

@@ -150,8 +150,9 @@ class GainMap:
 
 
 class PytreeMap:
-    """z <-> the params pytree of any controller: every positive floating leaf is tuned on a log
-    scale inside the same smooth box as GainMap (leaf = leaf0 exp(Z_MAX tanh(z / Z_MAX)), so
+    """z <-> the params pytree of any controller: every positive scalar floating leaf (but those
+    of a `nominal` field, the controller's model) is tuned on a log scale inside the same smooth
+    box as GainMap (leaf = leaf0 exp(Z_MAX tanh(z / Z_MAX)), so
     within a factor e^3 of its start value and never of the other sign); other leaves (zero,
     negative, integer) stay at their start values. Names are the leaves' pytree paths."""
 
@@ -159,8 +160,10 @@ class PytreeMap:
         leaves, self.treedef = jax.tree_util.tree_flatten_with_path(params0)
         self.paths = [jax.tree_util.keystr(p) for p, _ in leaves]
         self.values0 = [np.asarray(v) for _, v in leaves]
-        self.tuned = [i for i, v in enumerate(self.values0)
-                      if np.issubdtype(v.dtype, np.floating) and v.ndim == 0 and float(v) > 0]
+        # A `nominal` field is the controller's model of the robot, not a gain: never tuned.
+        self.tuned = [i for i, (path, v) in enumerate(zip(self.paths, self.values0))
+                      if np.issubdtype(v.dtype, np.floating) and v.ndim == 0 and float(v) > 0
+                      and not path.startswith(".nominal")]
         if not self.tuned:
             raise ValueError("the controller params have no positive scalar float leaf to tune")
         self.names = tuple(self.paths[i].lstrip(".") for i in self.tuned)
