@@ -322,11 +322,15 @@ def test_a_sample_is_the_same_whatever_else_is_uncertain():
 
 
 def test_normal_spread_is_clipped_to_valid_values():
-    spec = unc.UncertaintySpec(params=(("body_mass", unc.Spread("normal", rel=3.0)),
+    # A relative spread of 1 or more is refused (it makes masses zero or negative by design) ...
+    with pytest.raises(ValueError, match="must be < 1"):
+        unc.Spread("normal", rel=3.0)
+    # ... but a normal draw below it still reaches them: P(1 + 0.9 z <= 0) = P(z < -1.11) = 13 %
+    spec = unc.UncertaintySpec(params=(("body_mass", unc.Spread("normal", rel=0.9)),
                                        ("motor_friction", unc.Spread("normal", abs=1e-3))))
     d = _draws(spec, np.arange(500))
     floor = np.float32(unc.POSITIVE_FLOOR) * np.float32(2.5)  # clipped at the floor, not negative
-    assert d["body_mass"].min() == floor and np.sum(d["body_mass"] == floor) > 100  # P(z < -1/3) = 37 %
+    assert d["body_mass"].min() == floor and np.sum(d["body_mass"] == floor) > 30  # ~67 expected
     assert np.all(d["body_mass"] > 0) and np.all(d["motor_friction"] >= 0) and np.any(d["motor_friction"] == 0)
     p = Params.paper()
     batch = type(p).__new__(type(p))
