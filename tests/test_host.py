@@ -54,11 +54,8 @@ def test_float64_is_asked_for_never_switched_on():
 
 @pytest.mark.slow
 def test_wheel_installs_only_the_twsbr_jax_package(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", str(ROOT),
-                        "-w", str(tmp_path)], capture_output=True, text=True)
-    if r.returncode and "setuptools" in r.stderr:
-        r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(ROOT), "-w", str(tmp_path)],
-                           capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(ROOT), "-w", str(tmp_path)],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     (wheel,) = tmp_path.glob("twsbr_jax-*.whl")
     tops = {n.split("/")[0] for n in zipfile.ZipFile(wheel).namelist()}

@@ -27,7 +27,7 @@ _EXPORTS = {
     "twsbr_jax.sim.setup": ("Setup", "SetupData", "RolloutConfig", "make_setup", "initial_state"),
     "twsbr_jax.sim.scan": ("rollout", "summarize", "Record"),
     "twsbr_jax.sim.status": ("OK", "FELL", "NONFINITE", "INVALID", "STATUS_NAMES"),
-    "twsbr_jax.sim.simulate": ("simulate", "SimResult", "column"),
+    "twsbr_jax.sim.simulate": ("simulate", "SimResult"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = ["configure", *_WHERE]

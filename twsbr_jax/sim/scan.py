@@ -112,10 +112,15 @@ def _floating_leaves(tree):
     return [v for v in jax.tree.leaves(tree) if jnp.issubdtype(jnp.result_type(v), jnp.floating)]
 
 
+def _holds_model(cparams) -> bool:
+    """Whether the controller params have a `nominal` field: the controller's model of the robot,
+    one for the whole batch, left out of the per-robot copies and the start carry's tangents."""
+    return hasattr(cparams, "_fields") and "nominal" in cparams._fields
+
+
 def _tuned_part(cparams):
-    """The controller params but a `nominal` field (the controller's model of the robot, one for
-    the whole batch): what the per-robot copies and the start carry's tangents are made of."""
-    if hasattr(cparams, "_fields") and "nominal" in cparams._fields:
+    """The controller params but their `nominal` field (see `_holds_model`)."""
+    if _holds_model(cparams):
         return tuple(getattr(cparams, f) for f in cparams._fields if f != "nominal")
     return cparams
 
@@ -125,7 +130,7 @@ def _per_robot_copy(cparams, per_robot):
     nominal model too would batch the controller's model terms for nothing (and, measured, change
     the last float32 bits of the bench's work through XLA's fusion)."""
     add = lambda g: g + per_robot if jnp.issubdtype(jnp.result_type(g), jnp.floating) else g  # noqa: E731
-    if hasattr(cparams, "_fields") and "nominal" in cparams._fields:
+    if _holds_model(cparams):
         return cparams._replace(**{f: jax.tree.map(add, getattr(cparams, f)) for f in cparams._fields if f != "nominal"})
     return jax.tree.map(add, cparams)
 

@@ -119,10 +119,6 @@ class Setup(NamedTuple):
         """The same run with some static fields changed (e.g. save_every, steps)."""
         return self._replace(config=dataclasses.replace(self.config, **changes))
 
-    def with_data(self, **changes) -> "Setup":
-        """The same run with some numbers replaced (cast to the setup's dtype)."""
-        return self._replace(data=self.data._replace(**cast_floats(changes, self.dtype)))
-
 
 def make_setup(
     plant: Params | None = None,

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from twsbr_jax.model.integrators import State
-from twsbr_jax.sim.columns import REF, REFERENCE_COLUMNS, ST, STATE_COLUMNS
+from twsbr_jax.sim.columns import REFERENCE_COLUMNS, STATE_COLUMNS
 from twsbr_jax.sim.scan import Record, RefRecord, rollout, summarize
 from twsbr_jax.sim.setup import RolloutConfig, Setup, make_setup
 
@@ -80,7 +80,3 @@ def trajectory_arrays(cfg: RolloutConfig, x0: State, reference, recs: Record) ->
 
 assert State._fields == STATE_COLUMNS and RefRecord._fields == REFERENCE_COLUMNS  # one order
 
-
-def column(name: str, table: str = "state") -> int:
-    """Index of a named column of a trajectory's `state` or `reference` array."""
-    return (ST if table == "state" else REF)[name]
