@@ -126,3 +126,75 @@ def test_the_reported_delay_margin_separates_a_settling_robot_from_one_that_does
                            np.abs(z["state"][last, 4]).max())
     assert tail[0.8] < 1e-5  # settled: the heading and the tilt at rest
     assert tail[1.3] > 1e-3  # still oscillating after 9 s, 100x above
+
+
+def _linear_prediction(lin, setup, steps):
+    """The states x_0 .. x_steps of the linearized closed loop from the setup's x0 (delay line
+    empty, the estimator and the controller as the rollout starts them)."""
+    import jax.numpy as jnp
+
+    from twsbr_jax.analysis.linearize import closed_loop
+    from twsbr_jax.control import estimator as est_mod
+    from twsbr_jax.model import hardware as hwm
+    from twsbr_jax.model import sensors
+    from twsbr_jax.model.integrators import State
+
+    M = closed_loop(lin, lin.delay)
+    z = np.zeros(M.shape[0])
+    x0 = State(*(jnp.asarray(v) for v in setup.data.x0))
+    z[:8] = np.asarray(x0.to_vector(), float)
+    if "estimator" in lin.loop_includes:
+        r, b = setup.data.plant.wheel_radius, setup.data.plant.track / 2
+        est = est_mod.init(x0, sensors.wheel_angles(r, b, x0), hwm.wheel_rates(r, b, x0.omega, x0.v, x0.alpha_dot))
+        first = M.shape[0] - len(lin.controller_states)
+        for i, name in enumerate(lin.controller_states):
+            if name.startswith("estimator."):
+                z[first + i] = float(getattr(est, name.split(".", 1)[1]))
+    out = [z[:8]]
+    for _ in range(steps):
+        z = M @ z
+        out.append(z[:8])
+    return np.array(out)
+
+
+@pytest.mark.slow  # two float64 realistic-profile compiles
+def test_the_linearization_through_the_estimator_and_motors_predicts_the_nonlinear_robot(x64):
+    """The loop that `twsbr analyze` linearizes on the realistic profile (200 Hz, 5 ms delay, DC
+    motors with back-EMF, the complementary filter and the low-passed encoder rates) against the
+    nonlinear rollout of that robot from a 1e-4 rad tilt and heading offset: the linear loop's
+    states follow the rollout's to O(eps) relative (measured 1e-9: the residue is the model's
+    second-order terms). Noise off, exact encoders and zero biases: the linearization point.
+    Negative control: the loop linearized as if the controller saw the true state (sensors off,
+    the analysis before it went through the estimator) misses the same robot by about 10 %."""
+    import jax.numpy as jnp
+
+    from twsbr_jax.analysis.linearize import linearize
+    from twsbr_jax.model import hardware as hwm
+    from twsbr_jax.model.integrators import State
+    from twsbr_jax.model.params import Params
+    from twsbr_jax.sim.setup import make_setup
+    from twsbr_jax.sim.simulate import simulate
+
+    eps = 1e-4
+    hw = hwm.realistic("paper").replace(encoder_cpr=None, gyro_noise_density=0.0, accel_noise_density=0.0,
+                                         gyro_bias_pitch=0.0, gyro_bias_yaw=0.0)
+    x0 = State(X=0.0, Y=0.0, theta=eps, s=0.0, alpha=eps, omega=0.0, v=0.0, alpha_dot=0.0)
+
+    def setup_for(h):
+        return make_setup(Params.paper(), duration=1.0, x0=x0, hardware=h, save_every=1, dtype=jnp.float64)
+
+    setup = setup_for(hw)
+    xs = simulate(setup, save_every=1).trajectory["state"]
+    scale = np.abs(xs).max(0)
+    # The states the start moves to first order: all but Y (second order: v theta ~ eps^2).
+    moving = scale > 1e-3 * eps
+    assert moving.sum() == 7 and not moving[1]
+
+    def rel_error(lin):
+        pred = _linear_prediction(lin, setup, xs.shape[0] - 1)
+        return float((np.abs(pred - xs).max(0)[moving] / scale[moving]).max())
+
+    lin = linearize(setup)
+    assert lin.loop_includes == ("delay", "motors", "estimator")
+    assert rel_error(lin) < 10 * eps  # second-order residue: relative error O(eps)
+    assert rel_error(linearize(setup_for(hw.replace(sensors=False)))) > 0.03  # negative control

@@ -1,21 +1,33 @@
 """The closed loop linearized at the upright equilibrium, by `jax.jacfwd` through the actual
-plant and the actual controller of a `Setup`.
+plant, the actual hardware and the actual controller of a `Setup`.
 
-- The plant in continuous time, x_dot = A x + B u (x: the 8 `State` fields, u: the commands the
-  controller returns, i.e. the two wheel torques in underactuated mode), from the model's own
-  accelerations; it is discretized exactly for a zero-order hold over the control period T,
-  with a measurement-to-actuation delay d = n T + f T split into the two parts of the period in
-  which the older and the newer command act (`discrete_plant`).
-- The controller in discrete time, c+ = Ak c + Bk y, u = Ck c + Dk y (c: its state leaves, y: the
-  measured state), from one call of its `step` with the reference of a set-point at the origin.
+- The plant in continuous time, x_dot = A x + B u (x: the 8 `State` fields; u: the wheel
+  torques in underactuated mode, or with DC motors the two applied voltages, the torque then
+  following each wheel's rate through the motor's torque-speed line, back-EMF included), from
+  the model's own accelerations; it is discretized exactly for a zero-order hold over the
+  control period T, with a measurement-to-actuation delay d = n T + f T split into the two
+  parts of the period in which the older and the newer command act (`discrete_plant`).
+- The controller side in discrete time, c+ = Ak c + Bk y, u = Ck c + Dk y (y: the true state at
+  the sample, which the sensors read), from one call of the rollout's own pieces: with sensors,
+  `model.sensors.read` and `control.estimator.update` (c then holds the estimator's memory
+  before the controller's state), the controller's `step` with the reference of a set-point at
+  the origin, and with motors the controller's torque-to-voltage model at the wheel rates it
+  believes (the encoders' low-passed rates with sensors).
+
+Linearized as: the encoders' quantizer as the identity (its straight-through derivative: the
+small-signal view; a limit cycle of one count is not in a linear model), the sensor noise off
+and the gyro biases at zero (a bias moves the equilibrium the robot settles at, not the loop's
+derivatives while the controller stays in its linear region), no voltage or current limit
+active (they are not at rest).
 
 States that nothing else depends on and that never change (X and Y, which no controller here
-reads, and an integral the mode leaves unused) are dropped from the closed loop: their
-eigenvalue 1 says nothing about stability (`reduce`).
+reads, the estimator's dead-reckoned X and Y, and an integral the mode leaves unused) are
+dropped from the closed loop: their eigenvalue 1 says nothing about stability (`reduce`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -23,7 +35,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
+from twsbr_jax.control import estimator as est_mod
 from twsbr_jax.model import dynamics as dyn
+from twsbr_jax.model import hardware as hwm
+from twsbr_jax.model import sensors
 from twsbr_jax.model.integrators import State, state_derivative
 from twsbr_jax.sim.reference_table import reference_sample
 from twsbr_jax.sim.setup import Setup
@@ -34,32 +49,50 @@ class Linearization(NamedTuple):
 
     A: np.ndarray  # (8, 8) plant, continuous time
     B: np.ndarray  # (8, m)
-    Ak: np.ndarray  # (nc, nc) controller, discrete time
+    Ak: np.ndarray  # (nc, nc) controller side, discrete time
     Bk: np.ndarray  # (nc, 8)
     Ck: np.ndarray  # (m, nc)
     Dk: np.ndarray  # (m, 8)
     period: float  # control period T [s]
-    inputs: tuple  # names of the m commands
+    inputs: tuple  # names of the m plant inputs (the loop-break points)
     delay: float = 0.0  # the hardware's measurement-to-actuation delay [s], part of the loop
+    controller_states: tuple = ()  # names of the nc controller-side states
+    loop_includes: tuple = ()  # the hardware elements in the loop ("delay", "motors", "estimator")
+
+
+def _as_f64(tree):
+    f64 = jnp.float64
+    return jax.tree.map(lambda v: jnp.asarray(v, f64) if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v,
+                        tree)
 
 
 def linearize(setup: Setup) -> Linearization:
-    """jacfwd of the plant's ODE and of the controller's step at the upright equilibrium (all
-    states zero, a set-point at the origin). Run in float64 (needs jax_enable_x64)."""
+    """jacfwd of the plant's ODE and of the controller side's step at the upright equilibrium
+    (all states zero, a set-point at the origin). Run in float64 (needs jax_enable_x64)."""
     cfg, data = setup.config, setup.data
     if not jax.config.jax_enable_x64:
         raise ValueError("the linearization runs in float64: switch jax_enable_x64 on (twsbr analyze does)")
     f64 = jnp.float64
-    plant = jax.tree.map(lambda v: jnp.asarray(v, f64) if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v,
-                         data.plant)
-    cparams = jax.tree.map(lambda v: jnp.asarray(v, f64) if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v,
-                           data.controller)
+    plant, nominal, cparams = _as_f64(data.plant), _as_f64(data.nominal), _as_f64(data.controller)
+    hwc = cfg.hardware
+    motors, with_sensors = hwc.motors, hwc.sensors
+    if motors or with_sensors:
+        # The linearization point: no sensor noise, zero gyro biases (see the module's docstring).
+        hw = _as_f64(data.hardware)._replace(gyro_bias_pitch=f64(0.0), gyro_bias_yaw=f64(0.0))
+        hw_nom = _as_f64(data.hardware_nominal)
+        hwc = dataclasses.replace(hwc, sensor_noise=False)
     ctrl, T = cfg.controller, cfg.control_period
     n_u = 2 if cfg.mode == "underactuated" else 3
+    r, b = plant.wheel_radius, plant.track / 2
 
     def ode(xv, u):
         x = State(*xv)
-        if cfg.mode == "underactuated":
+        if motors:  # u: the applied voltages; each wheel's torque follows its rate
+            wr, wl = hwm.wheel_rates(r, b, x.omega, x.v, x.alpha_dot)
+            tau = (hwm.motor_torque(hw, hwm.applied_voltage(hw, u[0]), wr),
+                   hwm.motor_torque(hw, hwm.applied_voltage(hw, u[1]), wl))
+            acc = dyn.accel_scalars(plant, x.alpha, x.omega, x.v, x.alpha_dot, *tau)
+        elif cfg.mode == "underactuated":
             acc = dyn.accel_scalars(plant, x.alpha, x.omega, x.v, x.alpha_dot, u[0], u[1])
         else:
             z = jnp.zeros((), f64)
@@ -76,27 +109,44 @@ def linearize(setup: Setup) -> Linearization:
 
     z = jnp.zeros((), f64)
     ref = reference_sample(cfg, data.nominal, SetPoint(), z, (z, z, z))
-    c0 = ctrl.init(cparams, f64)
-    c_leaves, c_def = jax.tree.flatten(c0)
-    nc = len(c_leaves)
+    rest = State(*([z] * 8))
+    est0 = (est_mod.init(rest, sensors.encoder_angles(hwc, hw, r, b, rest), (z, z)) if with_sensors else ())
+    side0 = (est0, ctrl.init(cparams, f64))
+    leaves, treedef = jax.tree.flatten(side0)
+    nc = len(leaves)
+    r0, b0 = nominal.wheel_radius, nominal.track / 2
 
     def step(cv, yv):
-        cstate = jax.tree.unflatten(c_def, [cv[i] for i in range(nc)])
-        out = ctrl.step(cparams, State(*yv), ref, cstate, T)
-        u = jnp.stack([jnp.asarray(v, f64) for v in out.command][:n_u])
-        c_next = jnp.stack([jnp.asarray(v, f64) for v in jax.tree.leaves(out.state)]) if nc else jnp.zeros(0, f64)
-        return c_next, u
+        est, cstate = jax.tree.unflatten(treedef, [cv[i] for i in range(nc)])
+        x = State(*yv)
+        if with_sensors:  # as the rollout's control step: sensors -> estimator -> controller
+            rd = sensors.read(hwc, hw, r, b, plant.gravity, x, None, 0, T)
+            est, estimate = est_mod.update(est, rd, hw_nom, r0, b0, T, jnp.asarray(False))
+            seen, rates = estimate.state, estimate.wheel_rates
+        else:
+            seen = x
+            rates = hwm.wheel_rates(r0, b0, x.omega, x.v, x.alpha_dot) if motors else None
+        out = ctrl.step(cparams, seen, ref, cstate, T)
+        u = [jnp.asarray(v, f64) for v in out.command][:n_u]
+        if motors:  # the controller's own motor model turns its torques into voltages
+            u = [hwm.torque_to_voltage(hw_nom, u[i], rates[i]) for i in range(2)]
+        new = jax.tree.leaves((est, out.state))
+        c_next = jnp.stack([jnp.asarray(v, f64) for v in new]) if nc else jnp.zeros(0, f64)
+        return c_next, jnp.stack(u)
 
-    cz = jnp.stack([jnp.asarray(v, f64) for v in c_leaves]) if nc else jnp.zeros(0, f64)
+    cz = jnp.stack([jnp.asarray(v, f64) for v in leaves]) if nc else jnp.zeros(0, f64)
     (Ak, Bk), (Ck, Dk) = jax.jacfwd(step, argnums=(0, 1))(cz, x0)
-    names = ("tau_right", "tau_left") if n_u == 2 else ("yaw_torque", "forward_force", "pitch_torque")
-    # DC motors are linearized as the torque sources they are at the equilibrium of the nominal
-    # robot: the controller's motor model inverts the robot's (same numbers) while no voltage or
-    # current limit is active. The delay is part of the loop.
+    names = (("voltage_right", "voltage_left") if motors else ("tau_right", "tau_left") if n_u == 2
+             else ("yaw_torque", "forward_force", "pitch_torque"))
+    n_est = len(jax.tree.leaves(est0))
+    side_names = ([f"estimator.{f}" for f in est_mod.EstimatorState._fields][:n_est]
+                  + [f"controller_{i}" for i in range(nc - n_est)])
     delay = float(np.asarray(data.hardware.delay)) if data.hardware is not None else 0.0
+    includes = tuple(name for name, on in (("delay", delay > 0), ("motors", motors), ("estimator", with_sensors))
+                     if on)
     return Linearization(*(np.asarray(m, float).reshape(s) for m, s in (
         (A, (8, 8)), (B, (8, n_u)), (Ak, (nc, nc)), (Bk, (nc, 8)), (Ck, (n_u, nc)), (Dk, (n_u, 8)))), T, names,
-        delay)
+        delay, tuple(side_names), includes)
 
 
 def _zoh(A, B, h):
@@ -172,4 +222,4 @@ def reduce(M: np.ndarray, names: list[str]):
 def state_names(lin: Linearization, delay: float = 0.0) -> list[str]:
     n = discrete_plant(lin, delay)[3]
     return (list(State._fields) + [f"{u}[k-{j + 1}]" for j in range(n + 1) for u in lin.inputs]
-            + [f"controller_{i}" for i in range(lin.Ak.shape[0])])
+            + list(lin.controller_states or [f"controller_{i}" for i in range(lin.Ak.shape[0])]))

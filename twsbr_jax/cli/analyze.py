@@ -105,12 +105,17 @@ def run(args) -> int:
         "step_response": step,
         "linearization": {
             "control_period_s": lin.period, "inputs": list(lin.inputs), "mode": setup.config.mode,
+            "hardware_delay_s": lin.delay, "loop_includes": list(lin.loop_includes),
+            "controller_side_states": list(lin.controller_states),
             "switching": args.switching, "preset": args.preset, "gains": args.gains, "param": list(args.param),
             "note": "loops broken at the plant input, L = -K P (python-control's negative feedback); "
                     "delay_margin_s: a delay on every input at once (the measurement), from the "
                     "exact discrete-time loop; per-input delay margins in loops.* are phase margin / "
                     "gain crossover; a gain margin is the distance to the phase crossover nearest the "
-                    "unstable open loop (python-control's stability_margins)",
+                    "unstable open loop (python-control's stability_margins); with DC motors the loop "
+                    "is broken at the applied voltages; with sensors the controller side includes the "
+                    "sensors and the estimator, linearized without noise, at zero gyro bias, with the "
+                    "encoder quantizer as the identity (docs/analysis.md)",
         },
     }
     with staged_results(out, "analysis.json", ("analysis.json", "bode.png", "nyquist.png", "step_response.png")) as st:
