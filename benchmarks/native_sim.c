@@ -386,7 +386,9 @@ static void load_chunk(Chunk *restrict c, const real *params, int i0, int n, con
 static void run_chunk(Chunk *restrict c, int n, const Nominal *nm, const real *restrict ref, const real *restrict dtab,
                       double dt, int steps, double fall_angle, double settle_time, double mu) {
     const real h = R(dt / 2), dtr = R(dt), w6 = R(dt / 6), tc = R(dt);
-    const real fall = R(fall_angle), half_fall = R(0.5 * fall_angle), settle = R(settle_time), mu_sq = R(mu * mu);
+    const real fall = R(fall_angle), half_fall = R(0.5 * fall_angle), mu_sq = R(mu * mu);
+    /* The first step counted after settle, (k + 1) dt > settle_time, in integers (as the JAX rollout). */
+    const int first_settled = (int)ceil(settle_time / dt - 1e-9);
     const Nominal N = *nm;
     for (int k = 0; k < steps; k++) {
         const real *rk = ref + (size_t)k * N_REF, *rn = ref + (size_t)(k + 1) * N_REF;
@@ -396,7 +398,7 @@ static void run_chunk(Chunk *restrict c, int n, const Nominal *nm, const real *r
         const real *dk = dtab + (size_t)k * 9; /* D1 at t, t + dt/2, t + dt */
         const real d1[3] = {dk[0], dk[1], dk[2]}, d2[3] = {dk[3], dk[4], dk[5]}, d4[3] = {dk[6], dk[7], dk[8]};
         const real t = (real)k * tc;
-        const real settled = (t + tc) > settle ? R(1) : R(0);
+        const real settled = k >= first_settled ? R(1) : R(0);
         const real kpos = k > 0 ? R(1) : R(0);
 #pragma omp simd
         for (int i = 0; i < n; i++) {

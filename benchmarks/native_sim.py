@@ -39,10 +39,11 @@ MAX_CHUNK = 1024  # MAXCHUNK in the C source
 # -O3 -march=native: the host's vector units. -fno-math-errno and -fno-trapping-math change no
 # result (sqrt sets no errno; no floating-point trap is enabled) but let the compiler vectorize
 # sqrt and turn the freeze's selects into blends; without -fno-trapping-math the main loop stays
-# scalar (GCC 12: "control flow in loop"). -ffp-contract=fast: fused multiply-adds, as XLA:CPU
-# also forms them (its float32 rollout puts the settle time's boundary step where a fused
-# k dt + dt does, which an unfused C loop misses by one step); measured 1.1-1.2x faster than
-# -ffp-contract=off, float64 results within 2.3e-15 of JAX's either way. No -ffast-math: it
+# scalar (GCC 12: "control flow in loop"). -ffp-contract=fast: fused multiply-adds, the machine's
+# fastest arithmetic (measured 1.1-1.2x faster than -ffp-contract=off), although JAX's rollout
+# runs without them (twsbr_jax.configure caps XLA:CPU at AVX: docs/performance.md); float64
+# results within 2.3e-15 of JAX's either way, and the "after settle" boundary is an integer step
+# in both (a float k dt + dt, fused or not, could move it by a step). No -ffast-math: it
 # would reassociate sums, and the float64 check is an operation-by-operation one.
 FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=fast", "-fPIC", "-shared")
 # Used when the compiler accepts them (each is probed on an empty program first):

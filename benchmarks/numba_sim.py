@@ -326,6 +326,7 @@ def _simulate(plants, nom, gains, x0, reft, distt, dt, steps, fall_angle, settle
     lam0, lam1, lam2, cc = gains[0], gains[1], gains[2], gains[3]
     kp0, kp1, ki0, ki1, kr0, kr1, phi = gains[4], gains[5], gains[7], gains[8], gains[10], gains[11], gains[13]
     half = 0.5 * fall_angle
+    first_settled = math.ceil(settle_time / dt - 1e-9)
     for i in prange(nb):
         pc = plants[i]
         lim = pc[0]
@@ -335,7 +336,6 @@ def _simulate(plants, nom, gains, x0, reft, distt, dt, steps, fall_angle, settle
         status = 0
         mpe = mpes = sspe = sspes = mat = mau = ssh = sst = sse = ssx = tv = ste = alive_steps = 0.0
         for k in range(steps):
-            t = k * dt
             ref = reft[k]
             # ---- controller (controller.paper_control, underactuated, sat switching)
             e0, e1, e2 = ref[R_TH] - th, ref[R_S] - s, ref[R_AL] - al
@@ -419,11 +419,10 @@ def _simulate(plants, nom, gains, x0, reft, distt, dt, steps, fall_angle, settle
             else:
                 u0, u1 = up0, up1
             # ---- streaming metrics at t_{k+1}
-            t1 = t + dt
             nxt = reft[k + 1]
             pe = math.sqrt((X - nxt[R_X]) ** 2 + (Y - nxt[R_Y]) ** 2)
             mpe = max(mpe, pe)
-            if t1 > settle_time:
+            if k >= first_settled:  # (k + 1) dt > settle_time, in integers (as the JAX rollout)
                 mpes = max(mpes, pe)
                 sspes += pe**2
             sspe += pe**2

@@ -20,11 +20,14 @@ ap.add_argument("--coordinator", default=None)
 ap.add_argument("--num-processes", type=int, default=1)
 ap.add_argument("--process-id", type=int, default=0)
 ap.add_argument("--hardware", action="store_true", help="the realistic-hardware experiment of test_hardware.py")
+ap.add_argument("--xla-flags", default="", help="XLA flags of this process, before the project's (which they override)")
 args = ap.parse_args()
 
 # Before jax is imported: the device count of this process (the parent's flags are inherited
 # through XLA_FLAGS, so they are replaced, not added to).
 os.environ.pop("XLA_FLAGS", None)
+if args.xla_flags:
+    os.environ["XLA_FLAGS"] = args.xla_flags
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from twsbr_jax.host import configure  # noqa: E402
 

@@ -290,9 +290,6 @@ def hw_sweeps():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known bug (docs/hardware.md): with sensors on, some samples' float32 metrics "
-                   "differ in the last bit between per-device batches of 4 and 16; cause not found yet (the first "
-                   "difference is in the true state at control step 8, before any command differs)")
 def test_hardware_draws_are_bit_identical_across_chunk_sizes(hw_sweeps):
     exp, runs = hw_sweeps
     a, b = runs[8].samples, runs[32].samples
@@ -309,6 +306,41 @@ def test_hardware_draws_are_bit_identical_across_chunk_sizes(hw_sweeps):
     assert np.unique(a["max_abs_voltage_V"]).size > 16
     # The delay line holds the longest draw: 5 ms + 4 ms at 200 Hz is under 2 periods: 2 slots.
     assert exp.cfg.hardware.delay_slots == 2
+
+
+def _cpu_has_fma() -> bool:
+    import platform
+    from pathlib import Path
+
+    info = Path("/proc/cpuinfo")
+    return platform.machine().lower() in ("x86_64", "amd64") and info.exists() and " fma" in info.read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _cpu_has_fma(), reason="needs an x86-64 CPU with FMA (the negative control turns it back on)")
+def test_negative_control_with_fma_the_chunk_size_changes_last_bits(hw_sweeps, tmp_path):
+    """Why `twsbr_jax.configure` caps XLA:CPU at AVX: the same two sweeps as above, chunks of 8
+    and of 32, in processes where XLA may contract products and sums into FMAs
+    (`--xla_cpu_max_isa=AVX2`), no longer agree bit for bit (measured: 1 to 4 samples per metric
+    in the last float32 bit)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).parent
+    outs = {}
+    for chunk in (8, 32):
+        out = tmp_path / f"c{chunk}.npz"
+        p = subprocess.run([sys.executable, str(here / "mc_worker.py"), "--devices", "2", "--samples", "32",
+                            "--chunk", str(chunk), "--seed", "5", "--duration", "0.5", "--hardware",
+                            "--xla-flags=--xla_cpu_max_isa=AVX2", "--out", str(out)],
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stdout + p.stderr
+        outs[chunk] = np.load(out)
+    _, runs = hw_sweeps
+    keys = [k for k in runs[32].samples if np.issubdtype(runs[32].samples[k].dtype, np.floating)]
+    differ = [k for k in keys if not np.array_equal(outs[8][k], outs[32][k], equal_nan=True)]
+    assert differ, "with FMA the chunk sizes agreed: the cap is not what makes them agree"
 
 
 @pytest.mark.slow

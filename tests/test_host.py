@@ -40,6 +40,21 @@ def test_configure_follows_cpu_affinity_and_the_users_flags():
     assert r.returncode != 0 and "must run before jax is imported" in r.stderr
 
 
+def test_fma_is_off_on_x86_unless_the_user_asks_for_it(monkeypatch):
+    """configure's ISA cap (twsbr_jax.host: FMA contraction made results depend on the batch
+    shape) is added on x86-64 only, and a user's own --xla_cpu_max_isa wins."""
+    import platform
+
+    from twsbr_jax import host
+
+    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
+    assert "--xla_cpu_max_isa=AVX" in host.xla_flags("").split()
+    mine = host.xla_flags("--xla_cpu_max_isa=AVX2").split()
+    assert "--xla_cpu_max_isa=AVX2" in mine and "--xla_cpu_max_isa=AVX" not in mine
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    assert "xla_cpu_max_isa" not in host.xla_flags("")  # negative control: other architectures
+
+
 @pytest.mark.slow
 def test_float64_is_asked_for_never_switched_on():
     code = ("import twsbr_jax as tw, jax.numpy as jnp\n"

@@ -19,6 +19,16 @@ What it sets (only where the user has not set the same flag in XLA_FLAGS):
   every rollout loop of up to some 500 robots per device is compiled that way (same results up to
   rounding; measured 1.7x faster forward at 256 robots, 4 to 8x faster one-robot forward,
   Jacobian and gradient for tuning). The option only exists on the CPU backend.
+- `--xla_cpu_max_isa=AVX` on x86-64: no fused multiply-add in XLA:CPU's code. XLA lets LLVM
+  contract a product and a sum into one FMA (one rounding instead of two) wherever the two end
+  up next to each other, and where they do depends on the batch's shape: LLVM unrolls and
+  forwards values differently for 4 robots than for 16. Measured: with the realistic profile's
+  sensors, a Monte Carlo of 32 robots in chunks of 8 and of 32 differed in the last float32
+  bit of 1 to 4 samples per metric; with FMA off they are bit-identical (and the sample's
+  result no longer depends on the chunk, the device count or the batch it runs in). It costs
+  some 4 to 11 % of the forward pass on this project's 2-core x86 host (docs/performance.md,
+  "No fused multiply-add"). Put `--xla_cpu_max_isa=AVX2` in XLA_FLAGS to trade that reproducibility for
+  the speed. Not set on other architectures (the flag names x86 instruction sets).
 
 This module imports nothing from jax, so calling it cannot be too late by itself.
 """
@@ -26,11 +36,13 @@ This module imports nothing from jax, so calling it cannot be too late by itself
 from __future__ import annotations
 
 import os
+import platform
 import sys
 
 SMALL_LOOP_BYTES = 20_000_000
 _DEVICE_FLAG = "xla_force_host_platform_device_count"
 _BACKEND_FLAG = "xla_backend_extra_options"
+_ISA_FLAG = "xla_cpu_max_isa"
 
 
 def usable_cores() -> int:
@@ -48,6 +60,8 @@ def xla_flags(existing: str = "", devices: int | None = None) -> str:
         flags.append(f"--{_DEVICE_FLAG}={devices or usable_cores()}")
     if not any(_BACKEND_FLAG in f for f in flags):
         flags.append(f"--{_BACKEND_FLAG}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}")
+    if not any(_ISA_FLAG in f for f in flags) and platform.machine().lower() in ("x86_64", "amd64"):
+        flags.append(f"--{_ISA_FLAG}=AVX")  # no FMA: results independent of the batch's shape
     return " ".join(flags)
 
 

@@ -326,11 +326,10 @@ def rollout(cfg: RolloutConfig, data: SetupData):
         hw_new = _where_tree(accept, hw_new, carry.hw)
 
         # Metrics at t_{k+1}, against the reference at the same time.
-        t1 = t + tc
         th_d = row.theta_next
         pos_sq = (x_new.X - ref_int[1]) ** 2 + (x_new.Y - ref_int[2]) ** 2
         pos_err = safe_sqrt(pos_sq)
-        settled = t1 > cfg.settle_time
+        settled = k >= cfg.first_settled_step  # (k + 1) T > settle_time, in integers
         m = carry.metrics
         used = 2 if cfg.mode == "underactuated" else 3
         abs_u = jnp.max(jnp.stack([jnp.abs(ui) for ui in u[:used]]))

@@ -106,10 +106,17 @@ class RolloutConfig:
         return self.steps * self.control_period
 
     @property
+    def first_settled_step(self) -> int:
+        """The first control step k counted "after settle": the first whose end, (k + 1) T, lies
+        past `settle_time`. The rollout compares step numbers with it, not float times, whose
+        rounding (fused into an FMA or not) could move the boundary by a step."""
+        return int(np.ceil(self.settle_time / self.control_period - 1e-9))
+
+    @property
     def settled_steps(self) -> int:
         """Control steps after `settle_time` (0 when the run ends before it: the metrics "after
         settle" then do not exist and are NaN in arrays, null in JSON, never 0)."""
-        return max(self.steps - int(np.ceil(self.settle_time / self.control_period - 1e-9)), 0)
+        return max(self.steps - self.first_settled_step, 0)
 
 
 class SetupData(NamedTuple):
