@@ -108,6 +108,16 @@ def markdown(res: dict) -> str:
                   f"{next(iter(vb.values()))['horizon_steps']} steps):", "", "| robots | value_and_grad / forward |",
                   "|---|---|"]
         lines += [f"| {b} | {vb[b]['ratio']:.2f} |" for b in sorted(vb, key=int)]
+    hc = res.get("hardware_cost")
+    if hc:
+        g = hc["gradient"]
+        lines += ["", f"The realistic hardware profile (paper robot: 200 Hz, 5 ms delay, DC motors, encoders, IMU, "
+                  f"estimator) against the ideal robot, {hc['dtype']}, same work:", "",
+                  "| figure | ideal | realistic | realistic / ideal |", "|---|---|---|---|",
+                  f"| forward time per robot-step, alternate rounds ({hc['batch']} robots, {hc['horizon_steps']} steps) "
+                  f"| {hc['ideal_forward_s']:.4g} s | {hc['realistic_forward_s']:.4g} s | {hc['forward_time_ratio']:.2f} |",
+                  f"| value_and_grad / forward ({g['batch']} robots, {g['horizon_steps']} steps, checkpoint 1) "
+                  f"| {g['ideal']['ratio']:.2f} | {g['realistic']['ratio']:.2f} | {g['ratio_growth']:.2f} |"]
     mc = res.get("montecarlo_vs_samples") or []
     if mc:
         r0 = mc[0]

@@ -94,9 +94,9 @@ def _log(msg):
 
 
 # ----------------------------------------------------------------------------- forward
-def jax_throughput(batch, steps, dtype, repeats, n_dev=None, chunk=CHUNK) -> dict:
+def jax_throughput(batch, steps, dtype, repeats, n_dev=None, chunk=CHUNK, hardware=None) -> dict:
     n_dev = wl.device_count() if n_dev is None else n_dev
-    work = wl.make_work(batch, steps)
+    work = wl.make_work(batch, steps, hardware=hardware)
     fn, args = wl.jax_forward(work, dtype, n_dev=n_dev, chunk=chunk)
     compiled, comp_s = tm.compile_jax(fn, args)
     r = tm.time_jax(compiled, args, repeats)
@@ -235,11 +235,11 @@ def native_agreement(jx32, jx64, nat32, nat64) -> dict:
 
 
 # ----------------------------------------------------------------------------- gradients
-def grad_point(batch, steps, checkpoint, repeats, forward=None) -> dict:
+def grad_point(batch, steps, checkpoint, repeats, forward=None, hardware=None) -> dict:
     """Compile value_and_grad of the tuning loss with RolloutConfig.checkpoint = `checkpoint`;
     memory always, time (and its ratio to the plain forward `forward` = (compiled, args)) when
     `forward` is given."""
-    work = wl.make_work(batch, steps, checkpoint=checkpoint)
+    work = wl.make_work(batch, steps, checkpoint=checkpoint, hardware=hardware)
     loss, gains = wl.tuning_loss(work, jnp.float32)
     vg, vg_s = tm.compile_jax(jax.jit(jax.value_and_grad(loss)), (gains,))
     out = {"batch": batch, "horizon_steps": steps, "checkpoint": checkpoint, "dtype": "float32",
@@ -253,10 +253,35 @@ def grad_point(batch, steps, checkpoint, repeats, forward=None) -> dict:
     return out
 
 
-def forward_loss(batch, steps):
+def forward_loss(batch, steps, hardware=None):
     """(compiled, compile seconds) of the plain forward of the tuning loss (the denominator)."""
-    loss, gains = wl.tuning_loss(wl.make_work(batch, steps), jnp.float32)
+    loss, gains = wl.tuning_loss(wl.make_work(batch, steps, hardware=hardware), jnp.float32)
     return tm.compile_jax(jax.jit(loss), (gains,))
+
+
+def hardware_cost(batch, steps, repeats, gbatch, gsteps) -> dict:
+    """The paper robot's realistic hardware profile (200 Hz control, 5 ms delay, DC motors,
+    encoders, IMU with noise, estimator) against the ideal robot on the same figure-eight work,
+    float32, all devices: the forward time per robot-step (integration step) of each, timed in
+    alternate rounds, and value_and_grad / forward of the tuning loss for each (one device,
+    per-step checkpointing)."""
+    from twsbr_jax.model import hardware as hwm
+
+    real = hwm.realistic("paper")
+    ideal_fwd = jax_throughput(batch, steps, jnp.float32, 1)
+    real_fwd = jax_throughput(batch, steps, jnp.float32, 1, hardware=real)
+    pr = tm.paired_rounds(ideal_fwd["_call"], real_fwd["_call"], repeats + 2)
+    out = {"batch": batch, "horizon_steps": steps, "dtype": "float32", "device": ideal_fwd["device"],
+           "forward_time_ratio": pr["ratio_b_over_a"], "ideal_forward_s": pr["a_median_s"],
+           "realistic_forward_s": pr["b_median_s"], "realistic_all_ok": real_fwd["all_ok"],
+           "realistic_compile_s": real_fwd["compile_s"]}
+    grads = {}
+    for name, hw in (("ideal", None), ("realistic", real)):
+        g = grad_point(gbatch, gsteps, 1, repeats, forward=forward_loss(gbatch, gsteps, hardware=hw), hardware=hw)
+        grads[name] = {k: g[k] for k in ("ratio", "forward_s", "value_and_grad_s", "grad_compile_s")}
+    out["gradient"] = {"batch": gbatch, "horizon_steps": gsteps, "checkpoint": 1, **grads,
+                       "ratio_growth": grads["realistic"]["ratio"] / grads["ideal"]["ratio"]}
+    return out
 
 
 def sqrt_segment(steps: int) -> int:
@@ -420,6 +445,13 @@ def run_suite(quick: bool = True, tiny: bool = False) -> dict:
         vs_batch[str(b)] = {k: g[k] for k in keys}
         _log(f"grad batch {b}, horizon {n}, checkpoint 1: value_and_grad / forward {g['ratio']:.2f}")
     res["grad_over_forward_vs_batch"] = vs_batch
+
+    # The realistic hardware profile's cost against the ideal robot (forward and gradient)
+    hwc = hardware_cost(HEADLINE_BATCH, steps, reps, gbatch, max(timed))
+    res["hardware_cost"] = hwc
+    _log(f"realistic hardware: forward time / ideal's {hwc['forward_time_ratio']:.2f}, value_and_grad / forward "
+         f"{hwc['gradient']['realistic']['ratio']:.2f} against the ideal's {hwc['gradient']['ideal']['ratio']:.2f} "
+         f"(x{hwc['gradient']['ratio_growth']:.2f})")
 
     # Monte Carlo wall time and peak memory against the sample count (montecarlo_scale.py: a
     # fresh process per count, so that each peak resident memory is its own)

@@ -18,6 +18,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
 import twsbr_jax as tw
+from twsbr_jax.model import hardware as hwm
 from twsbr_jax.scenarios.disturbances import NAMED
 from twsbr_jax.sim.scan import rollout
 from twsbr_jax.sim.setup import RolloutConfig, SetupData, cast_floats, initial_state
@@ -33,23 +34,36 @@ class Work(NamedTuple):
     cp: object  # ControllerParams (python floats)
     reference: object
     disturbance: object
+    hardware: object = None  # HardwareData (robot and controller alike), or None: ideal
 
     def data(self, dtype) -> SetupData:
         """The centre robot's SetupData in `dtype` (its plant is replaced by each robot's)."""
         cp, ref, dist = cast_floats((self.cp, self.reference, self.disturbance), dtype)
         x0 = initial_state(self.cfg, cp.nominal, ref, 0.0, dtype)
-        return SetupData(cp.nominal, cp.nominal, cp, ref, dist, x0)
+        hw = None if self.hardware is None else cast_floats(self.hardware, dtype)
+        return SetupData(cp.nominal, cp.nominal, cp, ref, dist, x0, hardware=hw, hardware_nominal=hw)
 
 
-def make_work(batch: int, steps: int, seed: int = 0, checkpoint: int = 1) -> Work:
+def make_work(batch: int, steps: int, seed: int = 0, checkpoint: int = 1, hardware=None) -> Work:
+    """`steps` integration steps of `batch` robots; hardware: a `model.hardware.Hardware` (e.g.
+    the paper robot's realistic profile: its controller then runs once per control period, so
+    `steps` must be a multiple of its integration steps per period), or None: the ideal robot."""
     p = tw.Params.paper(motor_friction=FRICTION, torque_limit=TORQUE_LIMIT)
     ccfg, cp = tw.make_controller(p)
     rng = np.random.default_rng(seed)
     leaves = {n: float(getattr(p, n)) * (1 + 0.1 * rng.uniform(-1, 1, batch)) for n in tw.field_names()}
     leaves["torque_limit"] = np.full(batch, TORQUE_LIMIT)
     plants = tw.unchecked(**leaves, body_reaction=True)
-    cfg = RolloutConfig(steps=steps, dt=DT, controller=ccfg, checkpoint=checkpoint)
-    return Work(cfg, plants, cp, tw.Figure8(amplitude=1.0, period=20.0), NAMED["sine"])
+    ref = tw.Figure8(amplitude=1.0, period=20.0)
+    if hardware is None:
+        cfg = RolloutConfig(steps=steps, dt=DT, controller=ccfg, checkpoint=checkpoint)
+        return Work(cfg, plants, cp, ref, NAMED["sine"])
+    sub = hwm.substeps_for(hardware.control_rate, DT, 1)
+    if steps % sub:
+        raise ValueError(f"steps={steps} is not a whole number of control periods ({sub} integration steps)")
+    hwc = hardware.config(hwm.delay_slots(hardware.delay, DT * sub, DT))
+    cfg = RolloutConfig(steps=steps // sub, dt=DT, substeps=sub, controller=ccfg, checkpoint=checkpoint, hardware=hwc)
+    return Work(cfg, plants, cp, ref, NAMED["sine"], hardware.data())
 
 
 def device_count() -> int:

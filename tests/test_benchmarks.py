@@ -134,8 +134,16 @@ def test_bench_pieces_and_report_smoke(x64, tmp_path):
     json.loads((tmp_path / "bench.json").read_text())
     md, png = report.write_report(tmp_path)
     assert "numba" in md.read_text() and png.stat().st_size > 1000
+    assert "realistic / ideal" not in md.read_text()  # no hardware_cost entry, no row
+    res["hardware_cost"] = {"batch": 4, "horizon_steps": 20, "dtype": "float32", "forward_time_ratio": 1.07,
+                            "ideal_forward_s": 0.1, "realistic_forward_s": 0.107,
+                            "gradient": {"batch": 2, "horizon_steps": 20, "ideal": {"ratio": 4.0},
+                                         "realistic": {"ratio": 4.4}, "ratio_growth": 1.1}}
+    write_json_atomic(tmp_path / "bench.json", res)
+    md, png = report.write_report(tmp_path)
     assert ("| native C |" in md.read_text()) == (n32["value"] is not None)
     assert "| JAX f32 / native f32 | float32 |" in md.read_text()
+    assert "| 0.1 s | 0.107 s | 1.07 |" in md.read_text() and "| 4.00 | 4.40 | 1.10 |" in md.read_text()
     # with the Monte Carlo rows (one real, measured in its own process), the report gains their
     # table and the figure its fourth panel
     from twsbr_jax.benchmarks import montecarlo_scale
@@ -159,3 +167,23 @@ def test_bench_without_numba_exits_2_before_any_work(tmp_path, monkeypatch, caps
     out = tmp_path / "b"
     assert main(["bench", "--quick", "--out", str(out)]) == 2
     assert "numba is not installed" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.slow  # the realistic profile's gradient compiles for most of a minute
+def test_hardware_cost_measures_the_realistic_profile_against_the_ideal(x64):
+    """The bench's realistic-hardware row at a tiny size: both programs run the same robot-steps
+    (40 integration steps: 8 control periods of the 200 Hz profile, 40 of the ideal), a work
+    that is not whole control periods is refused, and every figure of the row is measured."""
+    from twsbr_jax.benchmarks import suite, workload
+    from twsbr_jax.model import hardware as hwm
+
+    real = workload.make_work(8, 40, hardware=hwm.realistic("paper"))
+    assert real.cfg.steps * real.cfg.substeps == workload.make_work(8, 40).cfg.steps == 40
+    with pytest.raises(ValueError, match="steps=42"):
+        workload.make_work(8, 42, hardware=hwm.realistic("paper"))  # not whole control periods
+    r = suite.hardware_cost(8, 40, 1, 2, 40)
+    assert r["forward_time_ratio"] > 0 and r["ideal_forward_s"] > 0 and r["realistic_forward_s"] > 0
+    g = r["gradient"]
+    assert g["ratio_growth"] == pytest.approx(g["realistic"]["ratio"] / g["ideal"]["ratio"])
+    for v in (g["ideal"], g["realistic"]):
+        assert v["ratio"] > 0 and v["forward_s"] > 0 and v["value_and_grad_s"] > 0 and v["grad_compile_s"] > 0
