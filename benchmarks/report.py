@@ -114,7 +114,7 @@ def markdown(res: dict) -> str:
         lines += ["", f"The realistic hardware profile (paper robot: 200 Hz, 5 ms delay, DC motors, encoders, IMU, "
                   f"estimator) against the ideal robot, {hc['dtype']}, same work:", "",
                   "| figure | ideal | realistic | realistic / ideal |", "|---|---|---|---|",
-                  f"| forward time per robot-step, alternate rounds ({hc['batch']} robots, {hc['horizon_steps']} steps) "
+                  f"| forward time, median of alternate rounds ({hc['batch']} robots x {hc['horizon_steps']} integration steps) "
                   f"| {hc['ideal_forward_s']:.4g} s | {hc['realistic_forward_s']:.4g} s | {hc['forward_time_ratio']:.2f} |",
                   f"| value_and_grad / forward ({g['batch']} robots, {g['horizon_steps']} steps, checkpoint 1) "
                   f"| {g['ideal']['ratio']:.2f} | {g['realistic']['ratio']:.2f} | {g['ratio_growth']:.2f} |"]
