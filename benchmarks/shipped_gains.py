@@ -80,10 +80,28 @@ def study(gains: str, profile: str, samples: int, work: Path) -> dict:
         "max_abs_torque_Nm": largest("max_abs_torque_Nm"),
         "max_abs_voltage_V": largest("max_abs_voltage_V"),
         "max_abs_current_A": largest("max_abs_current_A"),
+        "max_abs_voltage_demand_V": largest("max_abs_voltage_demand_V"),
+        "max_abs_current_demand_A": largest("max_abs_current_demand_A"),
+        "samples_asking_over_the_limits": _over_limits(s, profile),
         "nominal_status": nominal["status"],
         "nominal_max_error_after_settle_m": nominal[METRIC],
         "wall_s": wall,
     }
+
+
+def _over_limits(s, profile: str):
+    """How many samples asked for more voltage or current than their hardware allows (the
+    demand metrics against each sample's limits; None without motors)."""
+    if "max_abs_voltage_demand_V" not in s.files:
+        return None
+    from twsbr_jax.model import hardware as hwm
+
+    hw = hwm.profile(profile, "paper")
+    v_lim = s["hardware_voltage_limit"] if "hardware_voltage_limit" in s.files else hw.voltage_limit
+    i_lim = s["hardware_current_limit"] if "hardware_current_limit" in s.files else hw.current_limit
+    over = (np.asarray(s["max_abs_voltage_demand_V"]) > v_lim * (1 + 1e-6)) | (
+        np.asarray(s["max_abs_current_demand_A"]) > i_lim * (1 + 1e-6))
+    return int(np.sum(over))
 
 
 def _mm(v):
@@ -95,12 +113,16 @@ def _num(v, unit):
 
 
 def markdown(rows) -> str:
-    lines = ["| robot | gains | success | p50 | p95 | max | max torque | max voltage | max current | nominal robot |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| robot | gains | success | p50 | p95 | max | max torque | max voltage (asked) | max current (asked) | "
+             "samples asking over the limits | nominal robot |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        over = r.get("samples_asking_over_the_limits")
         lines.append(f"| {r['profile']} | {r['gains']} | {r['success_rate']:.1%} | {_mm(r['p50_m'])} | {_mm(r['p95_m'])} | "
-                     f"{_mm(r['max_m'])} | {_num(r['max_abs_torque_Nm'], 'N m')} | {_num(r['max_abs_voltage_V'], 'V')} | "
-                     f"{_num(r['max_abs_current_A'], 'A')} | {r['nominal_status']}, "
+                     f"{_mm(r['max_m'])} | {_num(r['max_abs_torque_Nm'], 'N m')} | {_num(r['max_abs_voltage_V'], 'V')} "
+                     f"({_num(r.get('max_abs_voltage_demand_V'), 'V')}) | {_num(r['max_abs_current_A'], 'A')} "
+                     f"({_num(r.get('max_abs_current_demand_A'), 'A')}) | {'n/a' if over is None else over} | "
+                     f"{r['nominal_status']}, "
                      f"{_mm(r['nominal_max_error_after_settle_m'])} |")
     return "\n".join(lines)
 

@@ -157,6 +157,9 @@ def test_motor_run_reports_voltage_and_current_within_limits():
     assert int(m["status"]) == OK
     assert 0 < float(m["max_abs_voltage_V"]) <= hw.voltage_limit
     assert 0 < float(m["max_abs_current_A"]) <= hw.current_limit * (1 + 1e-6)
+    # What was asked for: at least what was applied (equal while no limit acts).
+    assert float(m["max_abs_voltage_demand_V"]) >= float(m["max_abs_voltage_V"])
+    assert float(m["max_abs_current_demand_A"]) >= float(m["max_abs_current_A"])
     # Negative control: the ideal run of the same robot commands other torques (no motor).
     m0 = simulate(make_setup(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0)).metrics
     assert "max_abs_voltage_V" not in m0 and float(m0["max_abs_torque_Nm"]) != float(m["max_abs_torque_Nm"])
@@ -169,6 +172,8 @@ def test_a_motor_too_weak_to_hold_the_robot_is_a_fell_sample():
     m = simulate(make_setup(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0, hardware=weak)).metrics
     assert int(m["status"]) == FELL
     assert float(m["max_abs_voltage_V"]) == pytest.approx(0.05)
+    # The demand shows the saturation that the applied voltage hides: far above the 0.05 V supply.
+    assert float(m["max_abs_voltage_demand_V"]) > 10 * 0.05
 
 
 def test_motors_need_the_underactuated_mode():

@@ -292,11 +292,16 @@ def wheel_rates(r, b, omega, v, alpha_dot):
     return (v + b * omega) / r - alpha_dot, (v - b * omega) / r - alpha_dot
 
 
+def current_demand(hw: HardwareData, volts, w):
+    """Armature current [A] that applied voltage `volts` [V] drives at wheel rate `w` [rad/s]
+    (steady state: inductance neglected) before the driver's current limit."""
+    return (volts - hw.back_emf_constant * hw.gear_ratio * w) / hw.resistance
+
+
 def motor_current(hw: HardwareData, volts, w):
-    """Armature current [A] at applied voltage `volts` [V] and wheel rate `w` [rad/s] (steady
-    state: inductance neglected), clipped at the driver's current limit."""
-    i = (volts - hw.back_emf_constant * hw.gear_ratio * w) / hw.resistance
-    return jnp.clip(i, -hw.current_limit, hw.current_limit)
+    """Armature current [A] at applied voltage `volts` [V] and wheel rate `w` [rad/s], clipped at
+    the driver's current limit (see `current_demand`)."""
+    return jnp.clip(current_demand(hw, volts, w), -hw.current_limit, hw.current_limit)
 
 
 def motor_torque(hw: HardwareData, volts, w):
@@ -309,13 +314,16 @@ def applied_voltage(hw: HardwareData, volts):
     return jnp.clip(volts, -hw.voltage_limit, hw.voltage_limit)
 
 
-def torque_to_voltage(hw_nominal: HardwareData, tau, w):
-    """The controller's voltage command [V] for wheel torque `tau` [N m] at measured wheel rate
-    `w`, through its own (nominal) motor model: V = R tau / (N Kt) + Kb N w, clipped at the
-    nominal supply."""
+def voltage_demand(hw_nominal: HardwareData, tau, w):
+    """The voltage [V] the controller's own (nominal) motor model asks for to make wheel torque
+    `tau` [N m] at measured wheel rate `w`: V = R tau / (N Kt) + Kb N w, before any limit."""
     n = hw_nominal.gear_ratio
-    v = hw_nominal.resistance * tau / (n * hw_nominal.torque_constant) + hw_nominal.back_emf_constant * n * w
-    return applied_voltage(hw_nominal, v)
+    return hw_nominal.resistance * tau / (n * hw_nominal.torque_constant) + hw_nominal.back_emf_constant * n * w
+
+
+def torque_to_voltage(hw_nominal: HardwareData, tau, w):
+    """The controller's voltage command [V]: `voltage_demand` clipped at the nominal supply."""
+    return applied_voltage(hw_nominal, voltage_demand(hw_nominal, tau, w))
 
 
 # ----------------------------------------------------------------- profiles

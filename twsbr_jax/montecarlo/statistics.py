@@ -17,6 +17,7 @@ def metric_names(samples: dict) -> list[str]:
         "rms_position_error_after_settle_m", "max_abs_tilt_rad", "final_heading_error_rad",
         "final_distance_error_m", "final_tilt_rad", "max_abs_torque_Nm", "min_normal_force_N", "max_friction_ratio",
         "max_abs_voltage_V", "max_abs_current_A",  # with DC motors only (model.hardware)
+        "max_abs_voltage_demand_V", "max_abs_current_demand_A",
     ]
     return [k for k in keys if k in samples]
 

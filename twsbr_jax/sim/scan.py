@@ -83,6 +83,10 @@ class HardwareCarry(NamedTuple):
     max_abs_voltage: Any = None
     max_abs_current: Any = None
     estimator: Any = None
+    # With DC motors: the largest |voltage| the controller asked for before the supply's clip [V],
+    # and |current| the applied voltage drove before the driver's limit [A] (None without motors).
+    max_abs_voltage_demand: Any = None
+    max_abs_current_demand: Any = None
 
 
 class RefRecord(NamedTuple):
@@ -147,7 +151,9 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         # Without sensors, computed here exactly as before sensors existed (the same program).
         wr, wl = rates if rates is not None else hwm.wheel_rates(nominal.wheel_radius, nominal.track / 2, meas.omega,
                                                                  meas.v, meas.alpha_dot)
-        act = (hwm.torque_to_voltage(hw_nom, u[0], wr), hwm.torque_to_voltage(hw_nom, u[1], wl), zero)
+        demand = (hwm.voltage_demand(hw_nom, u[0], wr), hwm.voltage_demand(hw_nom, u[1], wl))
+        act = (hwm.applied_voltage(hw_nom, demand[0]), hwm.applied_voltage(hw_nom, demand[1]), zero)
+        max_vd = jnp.maximum(hcarry.max_abs_voltage_demand, jnp.maximum(jnp.abs(demand[0]), jnp.abs(demand[1])))
     act = tuple(materialize(a) for a in act)
     history = ()
     if hwc.delay_slots:
@@ -162,7 +168,9 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
     else:
         per_step = [act] * S
 
-    max_v, max_i = hcarry.max_abs_voltage, hcarry.max_abs_current
+    max_v, max_i, max_id = hcarry.max_abs_voltage, hcarry.max_abs_current, hcarry.max_abs_current_demand
+    if not hwc.motors:
+        max_vd = None
     xn = x
     n_min, ratio_sq = None, None
     for j in range(S):
@@ -171,16 +179,17 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
             volts = (hwm.applied_voltage(hw, cmd[0]), hwm.applied_voltage(hw, cmd[1]))
             accel = _motor_accel(consts, hw, disturbance, volts)
             wr, wl = hwm.wheel_rates(consts.r, consts.b, xn.omega, xn.v, xn.alpha_dot)
-            amps = jnp.maximum(jnp.abs(hwm.motor_current(hw, volts[0], wr)), jnp.abs(hwm.motor_current(hw, volts[1], wl)))
+            asked = jnp.maximum(jnp.abs(hwm.current_demand(hw, volts[0], wr)), jnp.abs(hwm.current_demand(hw, volts[1], wl)))
             max_v = jnp.maximum(max_v, jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])))
-            max_i = jnp.maximum(max_i, amps)
+            max_i = jnp.maximum(max_i, jnp.minimum(asked, hw.current_limit))  # |clip(i)| = min(|i|, limit)
+            max_id = jnp.maximum(max_id, asked)
         else:
             accel = _plant_accel(cfg, plant, disturbance, cmd, consts)
         tj, xj = t + j * dt, xn
         xn, acc = step_and_accel(accel, tj, xj, dt)
         nj, rj = _contact(kc, disturbance, tj, xj, acc)  # as in the ideal path (rollout)
         n_min, ratio_sq = (nj, rj) if j == 0 else (jnp.minimum(n_min, nj), jnp.maximum(ratio_sq, rj))
-    return xn, HardwareCarry(history, max_v, max_i), n_min, ratio_sq
+    return xn, HardwareCarry(history, max_v, max_i, None, max_vd, max_id), n_min, ratio_sq
 
 
 def _motor_accel(consts, hw, disturbance: Disturbance, volts):
@@ -398,6 +407,8 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             max_abs_voltage=zero_g if hwc.motors else None,
             max_abs_current=zero_g if hwc.motors else None,
             estimator=_estimator_start(hwc, hw, consts, x0) if hwc.sensors else None,
+            max_abs_voltage_demand=zero_g if hwc.motors else None,
+            max_abs_current_demand=zero_g if hwc.motors else None,
         ),
     )
 
@@ -522,7 +533,10 @@ def summarize(cfg: RolloutConfig, reference, final: Carry) -> dict:
         "min_normal_force_N": jnp.where(m.min_normal_force == jnp.finfo(m.min_normal_force.dtype).max, jnp.nan,
                                         m.min_normal_force),
         "max_friction_ratio": safe_sqrt(m.max_friction_ratio_sq),
-        **({"max_abs_voltage_V": final.hw.max_abs_voltage, "max_abs_current_A": final.hw.max_abs_current}
+        **({"max_abs_voltage_V": final.hw.max_abs_voltage, "max_abs_current_A": final.hw.max_abs_current,
+            # What the loop asked for before the limits (above the limit: the motors saturated).
+            "max_abs_voltage_demand_V": final.hw.max_abs_voltage_demand,
+            "max_abs_current_demand_A": final.hw.max_abs_current_demand}
            if cfg.hardware.motors else {}),
         "fell": final.status == FELL,
         "status": final.status,
