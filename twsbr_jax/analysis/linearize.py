@@ -41,7 +41,7 @@ from twsbr_jax.model import hardware as hwm
 from twsbr_jax.model import sensors
 from twsbr_jax.model.integrators import State, state_derivative
 from twsbr_jax.sim.reference_table import reference_sample
-from twsbr_jax.sim.setup import Setup
+from twsbr_jax.sim.setup import Setup, cast_floats
 
 
 class Linearization(NamedTuple):
@@ -60,12 +60,6 @@ class Linearization(NamedTuple):
     loop_includes: tuple = ()  # the hardware elements in the loop ("delay", "motors", "estimator")
 
 
-def _as_f64(tree):
-    f64 = jnp.float64
-    return jax.tree.map(lambda v: jnp.asarray(v, f64) if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v,
-                        tree)
-
-
 def linearize(setup: Setup) -> Linearization:
     """jacfwd of the plant's ODE and of the controller side's step at the upright equilibrium
     (all states zero, a set-point at the origin). Run in float64 (needs jax_enable_x64)."""
@@ -73,13 +67,13 @@ def linearize(setup: Setup) -> Linearization:
     if not jax.config.jax_enable_x64:
         raise ValueError("the linearization runs in float64: switch jax_enable_x64 on (twsbr analyze does)")
     f64 = jnp.float64
-    plant, nominal, cparams = _as_f64(data.plant), _as_f64(data.nominal), _as_f64(data.controller)
+    plant, nominal, cparams = cast_floats((data.plant, data.nominal, data.controller), f64)
     hwc = cfg.hardware
     motors, with_sensors = hwc.motors, hwc.sensors
     if motors or with_sensors:
         # The linearization point: no sensor noise, zero gyro biases (see the module's docstring).
-        hw = _as_f64(data.hardware)._replace(gyro_bias_pitch=f64(0.0), gyro_bias_yaw=f64(0.0))
-        hw_nom = _as_f64(data.hardware_nominal)
+        hw = cast_floats(data.hardware, f64)._replace(gyro_bias_pitch=f64(0.0), gyro_bias_yaw=f64(0.0))
+        hw_nom = cast_floats(data.hardware_nominal, f64)
         hwc = dataclasses.replace(hwc, sensor_noise=False)
     ctrl, T = cfg.controller, cfg.control_period
     n_u = 2 if cfg.mode == "underactuated" else 3

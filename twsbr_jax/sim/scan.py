@@ -147,6 +147,7 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
     S, dt = cfg.substeps, cfg.dt
     zero = jnp.zeros_like(u[0])
     act = u
+    max_vd = hcarry.max_abs_voltage_demand  # None without motors
     if hwc.motors:
         # Without sensors, computed here exactly as before sensors existed (the same program).
         wr, wl = rates if rates is not None else hwm.wheel_rates(nominal.wheel_radius, nominal.track / 2, meas.omega,
@@ -169,8 +170,6 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         per_step = [act] * S
 
     max_v, max_i, max_id = hcarry.max_abs_voltage, hcarry.max_abs_current, hcarry.max_abs_current_demand
-    if not hwc.motors:
-        max_vd = None
     xn = x
     n_min, ratio_sq = None, None
     for j in range(S):
