@@ -262,9 +262,10 @@ def forward_loss(batch, steps, hardware=None):
 def hardware_cost(batch, steps, repeats, gbatch, gsteps) -> dict:
     """The paper robot's realistic hardware profile (200 Hz control, 5 ms delay, DC motors,
     encoders, IMU with noise, estimator) against the ideal robot on the same figure-eight work,
-    float32, all devices: the forward time per robot-step (integration step) of each, timed in
-    alternate rounds, and value_and_grad / forward of the tuning loss for each (one device,
-    per-step checkpointing)."""
+    float32, all devices: the forward time of each over the same robot-steps (integration
+    steps), timed in alternate rounds, and value_and_grad / forward of the tuning loss for each
+    (one device, per-step checkpointing). The ideal programs are compiled and timed here again,
+    beside the headline's, so that both sides of each ratio come from the same rounds."""
     from twsbr_jax.model import hardware as hwm
 
     real = hwm.realistic("paper")
