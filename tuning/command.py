@@ -14,8 +14,8 @@ import shlex
 import sys
 import time
 
-from twsbr_jax.cli.options import (UserError, add_common, build_setup, check_save_every, fraction, positive_float,
-                                   positive_int, prepare_out, run_steps, setup_options)
+from twsbr_jax.cli.options import (UserError, add_common, add_identified, build_setup, check_save_every, fraction,
+                                   identified, positive_float, positive_int, prepare_out, run_steps, setup_options)
 
 
 def _level(text: str) -> float:
@@ -44,6 +44,7 @@ def add_arguments(p) -> None:
                         "and cvar: min(12, samples) (without corners a robust tuner overfits its random draws)")
     p.add_argument("--val-samples", type=positive_int, default=128, help="held-out validation robots (mean, cvar)")
     p.add_argument("--uncertainty", type=fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
+    add_identified(p)
     p.add_argument("--cvar-level", type=_level, default=0.9, help="CVaR level: mean of the worst (1 - level) fraction")
     p.add_argument("--iterations", type=positive_int, default=50)
     p.add_argument("--seed", type=int, default=0)
@@ -114,12 +115,17 @@ def run(args) -> int:
     else:  # called as a function (tests): no command line to record
         command = "twsbr tune (called from Python: twsbr_jax.cli.main.main)"
 
+    ident = identified(args)
+    if ident is not None:
+        for line in ident.describe():
+            print(line)
     if args.corners is None:
         args.corners = 0 if args.objective == "nominal" else min(12, args.samples)
     try:
         spec = ProblemSpec(
             scenario=args.scenario, preset=args.preset, objective=args.objective, samples=args.samples,
             val_samples=args.val_samples, corners=args.corners, uncertainty=args.uncertainty, seed=args.seed,
+            spread=None if ident is None else ident.uncertainty(args.uncertainty),
             cvar_level=args.cvar_level, duration=scen.duration, dt=args.dt,
             save_every=args.save_every, mode=args.mode, switching=args.switching,
             lean_feedforward=not args.no_lean_feedforward, dtype=args.dtype,
@@ -138,7 +144,8 @@ def run(args) -> int:
         args.method = default_method(args.objective)
     print(f"tuning {len(z0)} gains ({', '.join(problem.gmap.names)}) with {args.method} on "
           f"{args.scenario}, objective {args.objective}"
-          + (f" over {problem.n_train} robots (+-{args.uncertainty:.0%}, {args.val_samples} held out)"
+          + (f" over {problem.n_train} robots (+-{args.uncertainty:.0%}{' and the identified box' if ident else ''}, "
+             f"{args.val_samples} held out)"
              if args.objective != "nominal" else "") + f"; switching {args.switching}, dt {args.dt} s")
     t0 = time.perf_counter()
     res = tune(problem, args.method, args.iterations, seed=args.seed, out_dir=out,
@@ -198,6 +205,7 @@ def run(args) -> int:
         "dtype": args.dtype,
         "samples": args.samples if args.objective != "nominal" else 1,
         "uncertainty": args.uncertainty,
+        "identified": None if ident is None else ident.to_dict(),
         "corners": args.corners if args.objective != "nominal" else 0,
         "seed": args.seed,
         "cvar_level": args.cvar_level,

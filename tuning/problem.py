@@ -127,6 +127,9 @@ class ProblemSpec:
     val_samples: int = 128
     corners: int = 0  # of the `samples` training robots, this many are corners of the box (sampling.corner_robots)
     uncertainty: float = 0.2
+    # The box of the sampled robots, when it is not the default +-uncertainty on masses, inertias,
+    # lengths and friction: a `montecarlo.uncertainty.UncertaintySpec` (`tune --identified`).
+    spread: object = None
     seed: int = 0
     cvar_level: float = 0.9
     cvar_kappa: float = 0.1
@@ -152,6 +155,12 @@ class ProblemSpec:
         if not (0 <= self.corners <= min(self.samples, 24)):
             raise ValueError(f"corners {self.corners} must lie in [0, min(samples, 24)]")
 
+    def robot_spread(self):
+        """The `UncertaintySpec` the robust objectives' robots are drawn from."""
+        from .sampling import as_spec
+
+        return as_spec(self.uncertainty if self.spread is None else self.spread)
+
     def make_setup(self, **options) -> Setup:
         """The run this spec describes: the preset's robot on the named scenario (its horizon
         unless `duration` is set), the paper law with the spec's mode and switching; `options`
@@ -170,6 +179,10 @@ class ProblemSpec:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["weights"] = self.weights.to_dict()
+        if self.spread is None:
+            del d["spread"]  # specs with the default box keep the keys of earlier checkpoints
+        else:
+            d["spread"] = self.spread.to_dict()
         if not d["corners"]:
             del d["corners"]  # specs without corners keep the keys of earlier checkpoints
         return d
@@ -242,13 +255,14 @@ class Problem:
             self.train_robots = Robots(jax.tree.map(lambda v: jnp.asarray(v)[None], self.plant))
             self.val_robots = self.train_robots
         else:
-            self.train_robots = sample_robots(self.plant, spec.uncertainty, spec.seed,
-                                              np.arange(spec.samples - spec.corners), self.dtype, noise, sensors)
+            box, hw = spec.robot_spread(), data.hardware
+            self.train_robots = sample_robots(self.plant, box, spec.seed, np.arange(spec.samples - spec.corners),
+                                              self.dtype, noise, sensors, hw)
             if spec.corners:
-                cor = corner_robots(self.plant, spec.uncertainty, spec.corners, spec.seed, self.dtype, noise, sensors)
+                cor = corner_robots(self.plant, box, spec.corners, spec.seed, self.dtype, noise, sensors, hw)
                 self.train_robots = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), cor, self.train_robots)
-            self.val_robots = sample_robots(self.plant, spec.uncertainty, spec.seed,
-                                            VALIDATION_OFFSET + np.arange(spec.val_samples), self.dtype, noise, sensors)
+            self.val_robots = sample_robots(self.plant, box, spec.seed, VALIDATION_OFFSET + np.arange(spec.val_samples),
+                                            self.dtype, noise, sensors, hw)
         self.n_train = int(jax.tree.leaves(self.train_robots)[0].shape[0])
 
         # Where the robots are too few to split over the devices (the nominal robot), the
@@ -299,7 +313,9 @@ class Problem:
         data = self.setup.data._replace(plant=robot.plant, controller=self._with_tuned(tuned))
         if robot.noise_seed is not None:
             data = data._replace(disturbance=data.disturbance._replace(noise_seed=robot.noise_seed))
-        if robot.sensor_seed is not None:
+        if robot.hardware is not None:  # drawn hardware (its sensor seed included); the controller's model stays
+            data = data._replace(hardware=robot.hardware)
+        elif robot.sensor_seed is not None:
             data = data._replace(hardware=data.hardware._replace(sensor_seed=robot.sensor_seed))
         return rollout(cfg, data)
 

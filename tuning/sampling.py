@@ -5,8 +5,9 @@ training batch of N robots is ids 0..N-1 and the held-out validation batch is id
 VALIDATION_OFFSET + 0..M-1 of the same seed: disjoint by construction, and the same robots
 whatever N or M.
 
-The robots come from the Monte Carlo specification itself, `UncertaintySpec.default(frac)` and
-`sample_one` (+-frac uniform on masses, inertias, lengths and motor friction), so a tuned robot
+The robots come from the Monte Carlo specification itself, an `UncertaintySpec` (by default
+`UncertaintySpec.default(frac)`: +-frac uniform on masses, inertias, lengths and motor friction;
+`twsbr tune --identified` gives the identified box) and `sample_one`, so a tuned robot
 and a Monte Carlo robot with the same seed and id are the same robot, measurement-noise stream
 included: when the run has measurement noise, each robot keeps the noise seed its sample id
 draws. The noise is then a common random number: a training robot sees the same noise at every
@@ -40,38 +41,52 @@ class Robots(NamedTuple):
     plant: tw.Params
     noise_seed: Any = None  # (N,) uint32: each robot's measurement-noise seed; None: the run's own
     sensor_seed: Any = None  # (N,) uint32: each robot's sensor-noise seed (hardware with sensors); None: the run's own
+    hardware: Any = None  # HardwareData with (N,) leaves: each robot's drawn hardware (spreads on hardware fields); None: the run's
 
 
-def sample_robots(plant: tw.Params, frac: float, seed: int, ids, dtype=jnp.float32, noise: bool = False,
-                  sensors: bool = False) -> Robots:
+def as_spec(spread) -> unc.UncertaintySpec:
+    """An `UncertaintySpec`, or a float: the default spec's +-fraction on masses, inertias, lengths
+    and motor friction."""
+    return spread if isinstance(spread, unc.UncertaintySpec) else unc.UncertaintySpec.default(spread)
+
+
+def sample_robots(plant: tw.Params, spread, seed: int, ids, dtype=jnp.float32, noise: bool = False,
+                  sensors: bool = False, hardware=None) -> Robots:
     """One uncertain robot per sample id.
 
     Args:
         plant: the centre of the distribution (the nominal robot).
-        frac: relative half-width of the uniform spread (0.2 = +-20 %).
+        spread: an `UncertaintySpec` (its params and hardware spreads are drawn), or a float: the
+            relative half-width of the default uniform spread (0.2 = +-20 %).
         seed: the study's seed; ids: sample ids (int array).
         dtype: float dtype of the leaves.
         noise: whether the run has measurement noise: then each robot gets its sample's noise
             seed (else `noise_seed` is None and nothing per robot is added to the program).
         sensors: whether the run's hardware has sensors: then each robot gets its sample's
             sensor seed (`uncertainty.sensor_seed`), else `sensor_seed` is None.
+        hardware: the run's `HardwareData` (the centre of hardware spreads); needed when the
+            spec has any, then each robot carries its drawn `hardware`.
     """
     ids = jnp.asarray(ids, jnp.uint32)
-    spec = unc.UncertaintySpec.default(frac)
+    spec = as_spec(spread)
+    if spec.hardware and hardware is None:
+        raise ValueError(f"hardware spreads {list(spec.hardware_fields)} need the run's hardware")
     plant_c = cast_floats(plant, dtype)
+    hw_c = cast_floats(hardware, dtype) if spec.hardware else None
     x0 = tw.State(*([jnp.zeros((), dtype)] * 8))
     base = tw.Disturbance()
 
     def one(i):
         key = unc.sample_key(seed, i)
-        s = unc.sample_one(spec, key, plant_c, base, x0)
-        return Robots(s.params, s.disturbance.noise_seed if noise else None, unc.sensor_seed(key) if sensors else None)
+        s = unc.sample_one(spec, key, plant_c, base, x0, hw_c, sensors)
+        return Robots(s.params, s.disturbance.noise_seed if noise else None, unc.sensor_seed(key) if sensors else None,
+                      s.hardware)
 
     return jax.vmap(one)(ids)
 
 
 def sampler_name() -> str:
-    return "twsbr_jax.uncertainty.sample_one(UncertaintySpec.default(frac))"
+    return "twsbr_jax.uncertainty.sample_one(ProblemSpec.robot_spread())"
 
 
 def plackett_burman_12():
@@ -84,30 +99,34 @@ def plackett_burman_12():
     return np.array(rows)
 
 
-def corner_plants(plant: tw.Params, frac: float, n: int, dtype=jnp.float32) -> tw.Params:
-    """n corners of the +-frac box (on the same fields as the sampler): the 12 runs of a
-    Plackett-Burman design, then their mirror images (24 at most), with a leading batch axis."""
+def corner_plants(plant: tw.Params, spread, n: int, dtype=jnp.float32) -> tw.Params:
+    """n corners of the box (`spread`: an UncertaintySpec or a fraction, as `sample_robots`) on
+    its uncertain fields among the design's: the 12 runs of a Plackett-Burman design, then their
+    mirror images (24 at most), with a leading batch axis. Other fields stay at the centre."""
     import numpy as np
 
     pb = plackett_burman_12()
     design = np.concatenate([pb, -pb])[:n]
     if n > len(design):
         raise ValueError(f"at most {len(design)} corners")
-    names = tw.field_names()
+    spreads = dict(as_spec(spread).params)
     fields = {}
-    for name in names:
+    for name in tw.field_names():
         base = jnp.asarray(getattr(plant, name), dtype)
-        if name in _FIELDS:
+        if name in _FIELDS and name in spreads:
+            # The sampler's formula at z = +-1 (a normal spread's corner is at one standard deviation).
             col = jnp.asarray(design[:, _FIELDS.index(name)], dtype)
-            fields[name] = base * (1 + frac * col)
+            sp = spreads[name]
+            fields[name] = unc.clip_param(name, base * (1 + sp.rel * col) + sp.abs * col, base)
         else:
             fields[name] = jnp.broadcast_to(base, (n,) + base.shape)
     return tw.unchecked(**fields, body_reaction=plant.body_reaction)
 
 
-def corner_robots(plant: tw.Params, frac: float, n: int, seed: int, dtype=jnp.float32, noise: bool = False,
-                  sensors: bool = False) -> Robots:
+def corner_robots(plant: tw.Params, spread, n: int, seed: int, dtype=jnp.float32, noise: bool = False,
+                  sensors: bool = False, hardware=None) -> Robots:
     """The robots of `corner_plants`; with `noise` / `sensors`, corner j has the noise streams
-    of sample id CORNER_OFFSET + j (streams of its own, as every sampled robot has)."""
-    streams = sample_robots(plant, frac, seed, CORNER_OFFSET + jnp.arange(n), dtype, noise, sensors)
-    return streams._replace(plant=corner_plants(plant, frac, n, dtype))
+    of sample id CORNER_OFFSET + j (streams of its own, as every sampled robot has), and with
+    hardware spreads the hardware that sample draws (the corners span the plant's box only)."""
+    streams = sample_robots(plant, spread, seed, CORNER_OFFSET + jnp.arange(n), dtype, noise, sensors, hardware)
+    return streams._replace(plant=corner_plants(plant, spread, n, dtype))

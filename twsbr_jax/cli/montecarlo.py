@@ -54,6 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(0.2 = +-20 %%)")
     p.add_argument("--uncertainty-file", default=None, metavar="F.toml",
                    help="finer spec: per-field spreads, disturbance and initial-state randomization")
+    cli_options.add_identified(p)
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--chunk", type=positive_int, default=None,
                    help="samples per compiled call, all devices together (default 2048 per device)")
@@ -77,8 +78,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _spec(args):
     from twsbr_jax.montecarlo.uncertainty import UncertaintySpec, load_spec
 
+    ident = cli_options.identified(args)
     if args.uncertainty_file:
+        if ident is not None:
+            raise UserError("--identified and --uncertainty-file both set the uncertainty box: give one of them")
         return load_spec(args.uncertainty_file, args.uncertainty)
+    if ident is not None:
+        return ident.uncertainty(args.uncertainty)
     return UncertaintySpec.default(args.uncertainty)
 
 
@@ -105,6 +111,7 @@ def _study(args, exp) -> dict:
         "seed": args.seed,
         "samples": args.samples,
         "uncertainty": exp.spec.to_dict(),
+        "identified": None if cli_options.identified(args) is None else cli_options.identified(args).to_dict(),
     }
 
 
@@ -131,6 +138,10 @@ def run(args) -> int:
     from twsbr_jax import montecarlo as mc
 
     spec = _spec(args)  # a bad file is found before anything is built
+    ident = cli_options.identified(args)
+    if ident is not None and jax.process_index() == 0:
+        for line in ident.describe():
+            print(line)
     if args.animate and args.replay is None:
         raise UserError("--animate goes with --replay ID (a study animates one replayed robot)")
     cli_options.check_animate(args)

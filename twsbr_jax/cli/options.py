@@ -127,12 +127,40 @@ def add_hardware(p: argparse.ArgumentParser) -> None:
                    help="change one hardware field, e.g. delay=0.004, control_rate=200, motors=true")
 
 
+def add_identified(p: argparse.ArgumentParser) -> None:
+    """--identified (tune, montecarlo; docs/identification.md, "From identification to tuning")."""
+    p.add_argument("--identified", default=None, metavar="identified.json",
+                   help="the robot `twsbr identify` found: its estimates as the nominal model (the robot's and the "
+                        "controller's), its standard errors as the uncertainty box of the fitted fields")
+
+
+def identified(args):
+    """The `Identified` of --identified (read once per run), or None; UserError naming a bad file."""
+    path = getattr(args, "identified", None)
+    if path is None:
+        return None
+    cached = getattr(args, "_identified", None)
+    if cached is None:
+        from twsbr_jax.identification.identified import load_identified
+
+        try:
+            cached = load_identified(path, args.preset)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        args._identified = cached
+    return cached
+
+
 def resolve_hardware(args, preset: str):
-    """The `Hardware` of --hardware and --hw-param; UserError naming a bad value."""
+    """The `Hardware` of --hardware, --identified's hardware fields and --hw-param (which wins);
+    UserError naming a bad value."""
     from twsbr_jax.model import hardware as hwm
 
+    ident = identified(args)
     try:
         hw = hwm.profile(args.hardware, preset)
+        if ident is not None:
+            hw = ident.apply_hardware(hw)
         changes = {}
         for a in args.hw_param:
             if "=" not in a:
@@ -233,8 +261,13 @@ def setup_options(args) -> dict:
     from twsbr_jax.model.params import Params, field_names
     from twsbr_jax.scenarios.named import scenario
 
+    ident = identified(args)
     try:
+        # --identified: the identified robot is the nominal model (the controller's and the
+        # centre of the sampled robots); --param still changes the simulated plant only.
         nominal = Params.preset(args.preset)
+        if ident is not None:
+            nominal = ident.apply_plant(nominal)
         changes = dict(parse_assignment(a, "--param") for a in args.param)
         unknown = set(changes) - set(field_names())
         if unknown:
