@@ -69,6 +69,7 @@ def test_identified_hardware_needs_that_hardware(tmp_path, capsys):
     assert status == 2 and "no sensors" in err[0] and compiles == 0, err
 
 
+@pytest.mark.slow  # two studies, 30 s
 def test_montecarlo_identified_draws_the_identified_box(tmp_path, capsys):
     from twsbr_jax.cli.main import main
 
