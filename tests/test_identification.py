@@ -174,3 +174,61 @@ def test_straight_line_log_cannot_identify_the_yaw_inertia(tmp_path):
     assert any(w.startswith("body_inertia_yaw") and "not identifiable" in w for w in res.warnings)
     # Negative control: the same fit's body_mass is informed by the same log.
     assert res.identifiable["body_mass"] and res.std_errors["body_mass"] is not None
+
+
+def test_a_log_in_other_units_is_refused(tmp_path, capsys):
+    from twsbr_jax.identification.log import check_units
+
+    cols = _columns()
+    check_units(from_arrays(cols), 9.81)  # negative control: m/s^2 passes
+    cols["accel_z"] = cols["accel_z"] / 9.81  # the accelerometer in g
+    with pytest.raises(LogError, match="'accel_z' averages 1"):
+        check_units(from_arrays(cols), 9.81)
+    path = tmp_path / "log.csv"
+    path.write_bytes(csv_bytes(from_arrays({**cols, "time": np.arange(6) * 0.005})))
+    status, err, compiles = _run(["identify", "--data", str(path), "--scenario", "figure8", "--hardware", "realistic",
+                                  "--fit", "body_mass", "--out", str(tmp_path / "o")], capsys)
+    assert status == 2 and len(err) == 1 and "'accel_z'" in err[0] and compiles == 0, err
+
+
+def test_a_field_pinned_at_the_edge_of_its_range_is_a_units_error():
+    from twsbr_jax.identification.fit import Identification
+
+    f = fm.FITTABLE["body_mass"]
+    base = Identification(*([None] * 18))._replace(
+        fields=(f,), estimates={"body_mass": 25.0}, start={"body_mass": 2.5}, std_errors={"body_mass": 0.5},
+        relative_std_errors={"body_mass": 0.02}, at_edge=("body_mass",))
+    msg = base.units_misfit()
+    assert msg is not None and msg.startswith("body_mass: the fit ran to 25 kg") and "units" in msg
+    # Negative controls: a field at the edge that the log does not pin down is a warning only
+    # (a straight line and the yaw inertia), and a well-determined field inside its range is a result.
+    assert base._replace(relative_std_errors={"body_mass": 3.0}).units_misfit() is None
+    assert base._replace(at_edge=()).units_misfit() is None
+
+
+def test_every_fittable_field_has_an_excitation_hint():
+    assert set(fm.EXCITATION) == set(fm.FITTABLE)
+    assert "--scenario excite" in fm.excitation_hint("body_inertia_yaw") and "turning" in fm.excitation_hint("track")
+
+
+@pytest.mark.slow
+def test_torques_in_millinewton_metres_are_a_units_error_and_the_excite_log_separates_mass(tmp_path, capsys):
+    """A 5 s excite log of the robot of the figure-eight test: identified (the negative control
+    of the units error, and a log the hint's scenario gives); the same log with its torques in
+    mN m pushes body_mass to the edge of its range, pinned there: exit 2 naming it, no result."""
+    from twsbr_jax.cli.main import main
+
+    log = _simulate_log(tmp_path / "sim", "excite", "--param", "body_mass=2.875", "--param", "com_height=0.315")
+    base = ["identify", "--scenario", "excite", "--hardware", "realistic", "--fit", "body_mass,com_height", "--no-plots"]
+    assert main([*base, "--data", str(log), "--out", str(tmp_path / "id")]) == 0
+    rec = json.loads((tmp_path / "id" / "identified.json").read_text())
+    for name, truth in (("body_mass", 2.875), ("com_height", 0.315)):
+        assert abs(rec["estimates"][name] - truth) < 3 * rec["std_errors"][name], rec
+    assert set(rec["excitation_hints"]) == {n for n, ok in rec["identifiable"].items() if not ok}
+    cols = {**read_log(log).columns}
+    cols["torque_right"], cols["torque_left"] = 1e3 * cols["torque_right"], 1e3 * cols["torque_left"]
+    (tmp_path / "mNm.csv").write_bytes(csv_bytes(from_arrays(cols)))
+    capsys.readouterr()
+    status, err, _ = _run([*base, "--data", str(tmp_path / "mNm.csv"), "--out", str(tmp_path / "bad")], capsys)
+    assert status == 2 and len(err) == 1 and "body_mass" in err[0] and "units" in err[0], err
+    assert not (tmp_path / "bad" / "identified.json").exists()

@@ -18,7 +18,7 @@ _EXPORTS = {
                                  "bias_forces", "input_matrix", "friction_forces", "energy"),
     "twsbr_jax.model.contact": ("ContactForces", "contact_forces_of", "friction_ratios"),
     "twsbr_jax.model.integrators": ("State", "rk4", "semi_implicit_euler", "state_derivative"),
-    "twsbr_jax.scenarios.references": ("SetPoint", "Figure8", "Line", "Turn", "lean_angle", "RefSample"),
+    "twsbr_jax.scenarios.references": ("SetPoint", "Figure8", "Line", "Excite", "Turn", "lean_angle", "RefSample"),
     "twsbr_jax.scenarios.disturbances": ("Disturbance",),
     "twsbr_jax.scenarios.named": ("scenario", "SCENARIOS"),
     "twsbr_jax.control.protocol": ("Controller", "ControlOut"),

@@ -28,10 +28,13 @@ def _period(hardware, dt: float) -> float:
 def run(args) -> int:
     from twsbr_jax.identification.fields import parse_fit
     from twsbr_jax.identification.fit import check_hardware, identify
-    from twsbr_jax.identification.log import LogError, read_log
+    from twsbr_jax.identification.fields import excitation_hint
+    from twsbr_jax.identification.log import LogError, check_units, read_log
+    from twsbr_jax.model.params import Params
 
     try:
         log = read_log(args.data)
+        check_units(log, float(Params.preset(args.preset).gravity))
     except LogError as e:
         raise cli.UserError(str(e)) from None
     if args.duration is not None:
@@ -66,7 +69,11 @@ def run(args) -> int:
     except RuntimeError as e:
         sys.stderr.write(f"twsbr identify: {e}\n")
         return 1
+    misfit = res.units_misfit()
+    if misfit is not None:  # no result: a number from a log in other units would be wrong
+        raise cli.UserError(f"log {args.data!r}: {misfit}")
     rec = res.to_json()
+    rec["excitation_hints"] = {f.name: excitation_hint(f.name) for f in fields if not res.identifiable[f.name]}
     rec.update(data=str(args.data), rows=log.rows, control_period_s=tc, scenario=setup.name, preset=args.preset,
                gains=opts["gains"].to_dict() if opts["gains"] is not None else None,
                plant_start=opts["plant"].to_dict(), hardware=hardware.to_dict(), dtype=args.dtype)
@@ -83,6 +90,8 @@ def run(args) -> int:
         print(f"{f.name} = {v:.6g} {f.unit} (std error {se}; start {res.start[f.name]:.6g})")
     for w in res.warnings:
         print(f"warning: {w}")
+    for hint in rec["excitation_hints"].values():
+        print(f"hint: {hint}")
     print(f"{res.iterations} iterations, {res.evaluations} evaluations, {res.seconds:.1f} s "
           f"({res.compile_seconds:.1f} s to the first Jacobian); residual std {res.residuals['residual_std']:.3f}"
           + ("" if res.converged else " (not converged: iteration limit)"))

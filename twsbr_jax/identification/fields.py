@@ -70,6 +70,25 @@ NOT_FITTABLE = {
 }
 
 
+# For a field a log did not identify: the motion that would (the excitation hint `identify`
+# prints and writes). `twsbr simulate --scenario excite` drives both kinds at once.
+_TURNING = "turning, with yaw accelerations of both signs"
+_ACCELERATING = "driving forward and backward with accelerations at several frequencies"
+EXCITATION = {
+    **{n: _ACCELERATING for n in ("body_mass", "wheel_mass", "wheel_radius", "com_height", "body_inertia_pitch",
+                                  "wheel_inertia_axle", "motor_friction", "torque_constant", "back_emf_constant",
+                                  "resistance", "gyro_bias_pitch")},
+    **{n: _TURNING for n in ("track", "body_inertia_yaw", "wheel_inertia_diameter", "gyro_bias_yaw")},
+    "body_inertia_roll": "turning while driving (the roll inertia acts through the lean in turns)",
+}
+
+
+def excitation_hint(name: str) -> str:
+    """One line: what motion identifies `name`, and the scenario that provides it."""
+    return (f"{name}: a log of {EXCITATION[name]} would identify it: try `twsbr simulate --scenario excite` "
+            "(or drive the robot so) and identify from that log")
+
+
 def parse_fit(text: str, motors: bool) -> tuple[FitField, ...]:
     """`--fit FIELD,...` as FitFields (ValueError naming a bad, repeated or unavailable field)."""
     names = [n.strip() for n in text.split(",")]

@@ -69,6 +69,22 @@ class Identification(NamedTuple):
     predicted: np.ndarray
     measured: np.ndarray
     predicted_torque: np.ndarray
+    at_edge: tuple = ()  # the fields the fit ran to the edge of their range (each also a warning)
+
+    def units_misfit(self) -> str | None:
+        """A field the fit ran to the edge of its range while the log determines it well (its
+        relative standard error at most HUGE_RELATIVE): the data pull it there, which a robot the
+        preset describes does not do (a log in other units: torques in mN m push a mass to 10x).
+        None when there is none (a field the log simply does not inform is only a warning)."""
+        for name in self.at_edge:
+            rel = self.relative_std_errors.get(name)
+            f = next(f for f in self.fields if f.name == name)
+            if rel is not None and (rel <= HUGE_RELATIVE if f.log else self.std_errors[name] <= f.scale):
+                return (f"{name}: the fit ran to {self.estimates[name]:.6g} {f.unit}, the edge of its range "
+                        f"(start {self.start[name]:.6g} {f.unit}), and the log pins it there (relative std error "
+                        f"{rel:.2g}): the log's units do not fit this robot (torques in N m? readings in SI units?) "
+                        "or it is another robot than --preset")
+        return None
 
     def to_json(self) -> dict:
         keep = ("estimates", "start", "std_errors", "relative_std_errors", "std_errors_gauss_newton", "warnings",
@@ -305,6 +321,7 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
             limit = f"{HUGE_RELATIVE:.0%} relative" if f.log else f"{f.scale:g} {f.unit}"
             warnings.append(f"{f.name}: not identifiable: standard error {std_errors[f.name]:.3g} {f.unit} "
                             f"(above {limit})")
+    at_edge = []
     for i, (f, zi, v) in enumerate(zip(fields, z, values)):
         # The fit ran to the edge of the range its units allow (10x from the start, or a bias's
         # bound): the log does not pin the field down within it (a straight line and the yaw
@@ -315,6 +332,7 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
                     f"its bound {f.bound:g} {f.unit}")
             warnings.append(f"{f.name}: not identifiable: the fit ran to {v:.6g} {f.unit}, {edge}: the log does not "
                             "determine it (or its units do not fit this robot)")
+            at_edge.append(f.name)
     for i in range(p):
         for j in range(i + 1, p):
             c = corr[i][j]
@@ -330,7 +348,7 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
     residuals["weights"] = {c: float(w) for c, w in zip(CHANNELS, sigmas[-1])}
     return Identification(fields, dict(zip([f.name for f in fields], values)), start, std_errors, rel, gauss_newton,
                           corr, warnings, identifiable, residuals, iterations, evaluations, seconds, compile_s, converged, pred,
-                          measured, torque)
+                          measured, torque, tuple(at_edge))
 
 
 def _covariance(J: np.ndarray, r: np.ndarray, rows: int, p: int):

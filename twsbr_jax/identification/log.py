@@ -111,6 +111,16 @@ def from_arrays(columns: dict, source: str = "<arrays>") -> SensorLog:
     return SensorLog(out, truth, source)
 
 
+def check_units(log: SensorLog, gravity: float) -> None:
+    """Readings in the SI units the log format states, as far as a log of a balancing robot shows
+    them: the accelerometer's axis reading averages about g (the robot stays near upright; an
+    accelerometer in g would average 1). LogError naming the column otherwise."""
+    mean = float(np.mean(log.columns["accel_z"]))
+    if not 0.5 * gravity <= mean <= 1.5 * gravity:
+        raise LogError(f"log {log.source}: column 'accel_z' averages {mean:.4g}, not about g = {gravity:g} m/s^2 "
+                       "for a robot that balances: is it in other units (g) or the wrong axis?")
+
+
 def read_log(path) -> SensorLog:
     """A log file: CSV (a header row of column names, then one row per control step; lines
     starting with '#' are comments) or NPZ (one array per column). LogError naming the file or

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from twsbr_jax.scenarios.references import REFERENCE_PARAMS, Figure8, Line, SetPoint
+from twsbr_jax.scenarios.references import REFERENCE_PARAMS, Excite, Figure8, Line, SetPoint
 
 
 class Scenario(NamedTuple):
@@ -27,6 +27,8 @@ SCENARIOS = {
     "figure8": (lambda: Figure8(amplitude=1.0, period=20.0), 40.0, 0.0, "1 m / 20 s figure eight, two laps"),
     "line": (lambda: Line(speed=0.5, heading=0.0), 10.0, 0.0, "straight line at 0.5 m/s"),
     "turn": (lambda: SetPoint(heading=math.pi / 2, blend_time=3.0), 10.0, 0.0, "turn on the spot by 90 degrees"),
+    "excite": (lambda: Excite(), 20.0, 0.0,
+               "identification motion: back and forth at up to 0.3 m/s while the heading swings at up to 1 rad/s"),
 }
 
 

@@ -117,6 +117,32 @@ class Line(NamedTuple):
         return 0.0, 0.0
 
 
+class Excite(NamedTuple):
+    """A motion that excites what a straight line or a figure eight leaves unidentified
+    (`twsbr simulate --scenario excite`, docs/identification.md): forward and backward driving
+    with two incommensurate frequencies (the accelerations that tell the body's mass from its
+    centre-of-mass height) while the heading swings with two others (yaw accelerations: the yaw
+    inertia, the track). speed [m/s] and turn_rate [rad/s]: peak forward speed and yaw rate;
+    period [s]: of the slowest component. Starts at rest in speed, heading 0."""
+
+    speed: float = 0.3
+    turn_rate: float = 1.0
+    period: float = 5.0
+
+    def flat(self, t):
+        w = 2 * jnp.pi / self.period
+        v = self.speed * (0.6 * jnp.sin(w * t) + 0.4 * jnp.sin(2.3 * w * t))
+        # yaw rate = turn_rate (0.7 cos(1.3 w t) + 0.3 cos(3.1 w t)), peak turn_rate at t = 0
+        theta = self.turn_rate * (0.7 * jnp.sin(1.3 * w * t) / (1.3 * w) + 0.3 * jnp.sin(3.1 * w * t) / (3.1 * w))
+        return theta, v
+
+    def tilt_at(self, t):
+        return jnp.zeros_like(t)
+
+    def start(self):
+        return 0.0, 0.0
+
+
 def Turn(angle: float = jnp.pi / 2, blend_time: float = 3.0) -> SetPoint:
     """Turn on the spot by `angle` [rad] (default 90 degrees)."""
     return SetPoint(heading=angle, distance=0.0, tilt=0.0, blend_time=blend_time)
@@ -126,6 +152,7 @@ REFERENCE_PARAMS = {
     SetPoint: ("heading", "distance", "tilt", "blend_time"),
     Figure8: ("amplitude", "period"),
     Line: ("speed", "heading"),
+    Excite: ("speed", "turn_rate", "period"),
 }
 
 
