@@ -7,9 +7,10 @@ intervals (estimate +- 1.96 standard errors, the sandwich's and Gauss-Newton's) 
 speed: one 20 s log at 1 kHz (control_rate 1000) of the same robot, five fields fitted; the
 wall time (compile included and apart), iterations and evaluations, and the host's load.
 
-    python -m benchmarks.identify_coverage [--seeds 20] [--skip-speed] [--out benchmarks/results]
+    python -m benchmarks.identify_coverage [--seeds 20] [--scenario figure8 --duration 5] [--skip-speed]
+        [--out benchmarks/results]
 
-writes identify_coverage.json there.
+writes identify_coverage.json there (other scenarios or lengths: identify_coverage_<scenario>_<T>s.json).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 TRUTH = {"body_mass": 2.5 * 1.15, "com_height": 0.35 * 0.9, "gyro_bias_pitch": 0.008}
 
 
-def _log_and_setup(duration: float, seed: int, hw_changes: dict):
+def _log_and_setup(duration: float, seed: int, hw_changes: dict, scenario_name: str = "figure8"):
     from twsbr_jax.identification.simulated import simulated_log
     from twsbr_jax.model import hardware as hwm
     from twsbr_jax.model.params import Params
@@ -32,7 +33,7 @@ def _log_and_setup(duration: float, seed: int, hw_changes: dict):
 
     nominal = Params.paper()
     hw = hwm.realistic("paper").replace(**hw_changes)
-    sc = scenario("figure8", None, duration)
+    sc = scenario(scenario_name, None, duration)
     truth_plant = nominal.replace(body_mass=TRUTH["body_mass"], com_height=TRUTH["com_height"])
     logged = make_setup(truth_plant, sc.reference, nominal=nominal, duration=duration, alpha0=sc.alpha0, save_every=1,
                         hardware=hw.replace(gyro_bias_pitch=TRUTH["gyro_bias_pitch"], sensor_seed=seed))
@@ -41,14 +42,14 @@ def _log_and_setup(duration: float, seed: int, hw_changes: dict):
     return log, replay
 
 
-def coverage(seeds: int) -> dict:
+def coverage(seeds: int, scenario_name: str = "figure8", duration: float = 5.0) -> dict:
     from twsbr_jax.identification.fields import parse_fit
     from twsbr_jax.identification.fit import identify
 
     fields = parse_fit(",".join(TRUTH), motors=True)
     runs = []
     for seed in range(seeds):
-        log, replay = _log_and_setup(5.0, seed, {})
+        log, replay = _log_and_setup(duration, seed, {}, scenario_name)
         t0 = time.perf_counter()
         res = identify(replay, log, fields)
         runs.append({"seed": seed, "seconds": time.perf_counter() - t0, "iterations": res.iterations,
@@ -60,7 +61,7 @@ def coverage(seeds: int) -> dict:
         return sum(1 for r in runs if r[kind][name] is not None
                    and abs(r["estimates"][name] - TRUTH[name]) <= 1.96 * r[kind][name])
 
-    return {"truth": TRUTH, "seeds": seeds, "runs": runs,
+    return {"truth": TRUTH, "scenario": scenario_name, "duration_s": duration, "seeds": seeds, "runs": runs,
             "covered_95": {n: covered("std_errors", n) for n in TRUTH},
             "covered_95_gauss_newton": {n: covered("std_errors_gauss_newton", n) for n in TRUTH},
             "flagged_not_identifiable": {n: sum(not r["identifiable"][n] for r in runs) for n in TRUTH}}
@@ -87,6 +88,8 @@ def main(argv=None) -> None:
     twsbr_jax.configure()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--scenario", default="figure8", help="the logs' scenario (figure8, excite, ...)")
+    p.add_argument("--duration", type=float, default=5.0, help="the logs' length [s]")
     p.add_argument("--skip-speed", action="store_true")
     p.add_argument("--skip-coverage", action="store_true")
     p.add_argument("--out", default="benchmarks/results")
@@ -95,14 +98,16 @@ def main(argv=None) -> None:
 
     out = {}
     if not args.skip_coverage:
-        out["coverage"] = coverage(args.seeds)
+        out["coverage"] = coverage(args.seeds, args.scenario, args.duration)
         print("covered (95 %):", out["coverage"]["covered_95"], "Gauss-Newton:", out["coverage"]["covered_95_gauss_newton"])
     if not args.skip_speed:
         out["speed"] = speed()
         s = out["speed"]
         print(f"speed: {s['rows']} rows, 5 fields: {s['seconds']:.1f} s ({s['compile_seconds']:.1f} s compile), "
               f"{s['iterations']} iterations, load {s['load_before']}")
-    name = "identify_coverage.json" if not args.skip_coverage else "identify_speed.json"
+    default = args.scenario == "figure8" and args.duration == 5.0
+    name = ("identify_speed.json" if args.skip_coverage else
+            "identify_coverage.json" if default else f"identify_coverage_{args.scenario}_{args.duration:g}s.json")
     write_json_atomic(Path(args.out) / name, out)
 
 

@@ -14,13 +14,14 @@ bias 0.008 rad/s, on the realistic hardware profile. Steps, each a `twsbr` comma
     python -m benchmarks.identify_then_tune [--objective nominal] [--iterations 20] [--duration 20]
         [--work /tmp/itt] [--out benchmarks/results]
 
-writes identify_then_tune.json and identify_then_tune.md to --out.
+writes identify_then_tune_<objective>.json and .md to --out.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -68,6 +69,7 @@ def main(argv=None) -> int:
     p.add_argument("--eval-samples", type=int, default=32)
     p.add_argument("--work", default="/tmp/identify_then_tune")
     p.add_argument("--out", default="benchmarks/results")
+    argv = sys.argv[1:] if argv is None else list(argv)
     a = p.parse_args(argv)
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -94,7 +96,8 @@ def main(argv=None) -> int:
            "p95_factor_preset_over_identified": factor, "wall_s": times}
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "identify_then_tune.json").write_text(json.dumps(rec, indent=2) + "\n")
+    name = f"identify_then_tune_{a.objective}"
+    (out / f"{name}.json").write_text(json.dumps(rec, indent=2) + "\n")
     lines = ["| gains | success | p50 | p95 | max | max voltage asked |", "|---|---|---|---|---|---|"]
     for name, r in rec["verification"].items():
         lines.append(f"| {name} | {r['success']:.0%} | {r['p50_mm']:.2f} mm | {r['p95_mm']:.2f} mm | "
@@ -106,8 +109,8 @@ def main(argv=None) -> int:
           f"{a.eval_samples} sensor-noise streams (max position error after 5 s):\n\n" + "\n".join(lines)
           + f"\n\np95 tuned on the preset / tuned on the identified robot: {factor:.2f}x. Wall times [s]: "
           + ", ".join(f"{k} {v:.0f}" for k, v in times.items()) + "\n\nCommand: `python -m benchmarks.identify_then_tune "
-          + " ".join(argv or []) + "`\n")
-    (out / "identify_then_tune.md").write_text(md)
+          + " ".join(argv) + "`\n")
+    (out / f"{name}.md").write_text(md)
     print(md)
     return 0
 

@@ -209,6 +209,7 @@ def test_a_field_pinned_at_the_edge_of_its_range_is_a_units_error():
 def test_every_fittable_field_has_an_excitation_hint():
     assert set(fm.EXCITATION) == set(fm.FITTABLE)
     assert "--scenario excite" in fm.excitation_hint("body_inertia_yaw") and "turning" in fm.excitation_hint("track")
+    assert "longer" in fm.excitation_hint("track", "excite")  # an excite log is told to be longer or stronger
 
 
 @pytest.mark.slow

@@ -73,7 +73,7 @@ def run(args) -> int:
     if misfit is not None:  # no result: a number from a log in other units would be wrong
         raise cli.UserError(f"log {args.data!r}: {misfit}")
     rec = res.to_json()
-    rec["excitation_hints"] = {f.name: excitation_hint(f.name) for f in fields if not res.identifiable[f.name]}
+    rec["excitation_hints"] = {f.name: excitation_hint(f.name, args.scenario) for f in fields if not res.identifiable[f.name]}
     rec.update(data=str(args.data), rows=log.rows, control_period_s=tc, scenario=setup.name, preset=args.preset,
                gains=opts["gains"].to_dict() if opts["gains"] is not None else None,
                plant_start=opts["plant"].to_dict(), hardware=hardware.to_dict(), dtype=args.dtype)

@@ -83,8 +83,12 @@ EXCITATION = {
 }
 
 
-def excitation_hint(name: str) -> str:
-    """One line: what motion identifies `name`, and the scenario that provides it."""
+def excitation_hint(name: str, scenario: str = "") -> str:
+    """One line: what motion identifies `name`, and the scenario that provides it (`scenario`:
+    the log's; an excite log gets the advice to make it longer or stronger instead)."""
+    if scenario == "excite":
+        return (f"{name}: {EXCITATION[name]} identifies it; this excite log was not enough: log longer, or "
+                "stronger (--ref-param speed=... turn_rate=...), or fit fewer fields")
     return (f"{name}: a log of {EXCITATION[name]} would identify it: try `twsbr simulate --scenario excite` "
             "(or drive the robot so) and identify from that log")
 
