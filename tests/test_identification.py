@@ -191,19 +191,30 @@ def test_a_log_in_other_units_is_refused(tmp_path, capsys):
     assert status == 2 and len(err) == 1 and "'accel_z'" in err[0] and compiles == 0, err
 
 
-def test_a_field_pinned_at_the_edge_of_its_range_is_a_units_error():
-    from twsbr_jax.identification.fit import Identification
+def test_units_that_do_not_fit_are_named():
+    from twsbr_jax.identification.fit import CHANNELS, Identification
 
     f = fm.FITTABLE["body_mass"]
-    base = Identification(*([None] * 18))._replace(
+    rng = np.random.default_rng(0)
+    pred = rng.standard_normal((8, 200))
+    noise = np.full(8, 0.1)
+    base = Identification(*([None] * 19))._replace(
         fields=(f,), estimates={"body_mass": 25.0}, start={"body_mass": 2.5}, std_errors={"body_mass": 0.5},
-        relative_std_errors={"body_mass": 0.02}, at_edge=("body_mass",))
-    msg = base.units_misfit()
+        relative_std_errors={"body_mass": 0.02}, at_edge=(), measured=pred + 0.1 * rng.standard_normal((8, 200)),
+        predicted=pred[:6], predicted_torque=pred[6:], noise_std=noise)
+    assert base.units_misfit() is None  # negative control: logged = predicted + noise
+    for i, factor in ((CHANNELS.index("torque_left"), 1e3), (CHANNELS.index("gyro_pitch"), 180 / np.pi),
+                      (CHANNELS.index("accel_x"), 1 / 9.81)):
+        m = base.measured.copy()
+        m[i] *= factor
+        msg = base._replace(measured=m).units_misfit()
+        assert msg is not None and msg.startswith(f"column {CHANNELS[i]!r}") and "units" in msg, msg
+    # A field pinned at the edge of its range by the log is a units error; one the log does not
+    # pin down there (a straight line and the yaw inertia) is a warning only.
+    edge = base._replace(at_edge=("body_mass",))
+    msg = edge.units_misfit()
     assert msg is not None and msg.startswith("body_mass: the fit ran to 25 kg") and "units" in msg
-    # Negative controls: a field at the edge that the log does not pin down is a warning only
-    # (a straight line and the yaw inertia), and a well-determined field inside its range is a result.
-    assert base._replace(relative_std_errors={"body_mass": 3.0}).units_misfit() is None
-    assert base._replace(at_edge=()).units_misfit() is None
+    assert edge._replace(relative_std_errors={"body_mass": 3.0}).units_misfit() is None
 
 
 def test_every_fittable_field_has_an_excitation_hint():
@@ -213,10 +224,10 @@ def test_every_fittable_field_has_an_excitation_hint():
 
 
 @pytest.mark.slow
-def test_torques_in_millinewton_metres_are_a_units_error_and_the_excite_log_separates_mass(tmp_path, capsys):
+def test_torques_in_millinewton_metres_are_a_units_error_and_an_excite_log_is_identified(tmp_path, capsys):
     """A 5 s excite log of the robot of the figure-eight test: identified (the negative control
     of the units error, and a log the hint's scenario gives); the same log with its torques in
-    mN m pushes body_mass to the edge of its range, pinned there: exit 2 naming it, no result."""
+    mN m reads 1000x the replay's torques: exit 2 naming the column, no result."""
     from twsbr_jax.cli.main import main
 
     log = _simulate_log(tmp_path / "sim", "excite", "--param", "body_mass=2.875", "--param", "com_height=0.315")
@@ -231,5 +242,5 @@ def test_torques_in_millinewton_metres_are_a_units_error_and_the_excite_log_sepa
     (tmp_path / "mNm.csv").write_bytes(csv_bytes(from_arrays(cols)))
     capsys.readouterr()
     status, err, _ = _run([*base, "--data", str(tmp_path / "mNm.csv"), "--out", str(tmp_path / "bad")], capsys)
-    assert status == 2 and len(err) == 1 and "body_mass" in err[0] and "units" in err[0], err
+    assert status == 2 and len(err) == 1 and "'torque_right'" in err[0] and "units" in err[0], err
     assert not (tmp_path / "bad" / "identified.json").exists()

@@ -70,12 +70,28 @@ class Identification(NamedTuple):
     measured: np.ndarray
     predicted_torque: np.ndarray
     at_edge: tuple = ()  # the fields the fit ran to the edge of their range (each also a warning)
+    noise_std: Any = None  # (8,) each channel's sensor noise std in its unit (0 for the torques): units_misfit
 
     def units_misfit(self) -> str | None:
-        """A field the fit ran to the edge of its range while the log determines it well (its
-        relative standard error at most HUGE_RELATIVE): the data pull it there, which a robot the
-        preset describes does not do (a log in other units: torques in mN m push a mass to 10x).
-        None when there is none (a field the log simply does not inform is only a warning)."""
+        """Why the log's units cannot be this robot's, or None. Two signs, both named:
+        - a logged channel whose RMS is more than SCALE_MISFIT times what the replay at the
+          estimate reads plus the sensor's noise (sqrt(RMS^2 + noise std^2)), or less than
+          1 / SCALE_MISFIT of it: the same robot tracking the same reference with the same
+          controller reads about the same, a gyro in deg/s reads 57x, torques in mN m 1000x (the
+          fit itself does not show those: its second pass weights each channel by its own residual);
+        - a field the fit ran to the edge of its range while the log determines it well (its
+          relative standard error at most HUGE_RELATIVE): the data pull it there, which a robot
+          the preset describes does not do (a field the log simply does not inform is a warning).
+        """
+        if self.measured is not None and self.predicted is not None:
+            pred = np.concatenate([np.asarray(self.predicted), np.asarray(self.predicted_torque)])
+            noise = np.zeros(len(CHANNELS)) if self.noise_std is None else np.asarray(self.noise_std)
+            for c, m, q, sd in zip(CHANNELS, np.asarray(self.measured), pred, noise):
+                rm, rq = float(np.sqrt(np.mean(m**2))), float(np.sqrt(np.mean(q**2) + sd**2))
+                if rq > 0 and not (1 / SCALE_MISFIT <= rm / rq <= SCALE_MISFIT):
+                    return (f"column {c!r} is {rm / rq:.3g}x the replay's readings at the estimate (RMS {rm:.4g} "
+                            f"against {rq:.4g} {CHANNEL_UNITS[c]}): the log's units do not fit this robot, or it is "
+                            "another robot than --preset")
         for name in self.at_edge:
             rel = self.relative_std_errors.get(name)
             f = next(f for f in self.fields if f.name == name)
@@ -173,6 +189,10 @@ def _readings_of(cfg, data):
 # the preset and the estimate, and the Gauss-Newton errors left body_mass 3.7 of them from the
 # truth; with the torques and the sandwich errors the estimates land within 0.3 errors of it.
 CHANNELS = READINGS + ("torque_right", "torque_left")
+CHANNEL_UNITS = {"encoder_right": "rad", "encoder_left": "rad", "gyro_pitch": "rad/s", "gyro_yaw": "rad/s",
+                 "accel_x": "m/s^2", "accel_z": "m/s^2", "torque_right": "N m", "torque_left": "N m"}
+# A logged channel more than this factor from the replay's RMS is in other units (units_misfit).
+SCALE_MISFIT = 5.0
 
 
 class _Problem(NamedTuple):
@@ -348,7 +368,7 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
     residuals["weights"] = {c: float(w) for c, w in zip(CHANNELS, sigmas[-1])}
     return Identification(fields, dict(zip([f.name for f in fields], values)), start, std_errors, rel, gauss_newton,
                           corr, warnings, identifiable, residuals, iterations, evaluations, seconds, compile_s, converged, pred,
-                          measured, torque, tuple(at_edge))
+                          measured, torque, tuple(at_edge), np.concatenate([noise, [0.0, 0.0]]))
 
 
 def _covariance(J: np.ndarray, r: np.ndarray, rows: int, p: int):
