@@ -176,6 +176,35 @@ def test_a_motor_too_weak_to_hold_the_robot_is_a_fell_sample():
     assert float(m["max_abs_voltage_demand_V"]) > 10 * 0.05
 
 
+@pytest.mark.slow  # compiles three motor runs
+def test_undelivered_torque_counts_what_the_supply_and_driver_could_not_give():
+    """Metrics.sum_sq_undelivered_torque (the tuner's penalty on asking more than the motors
+    have): at least the worst step's own share, ((max voltage asked - supply) N Kt / R)^2, when
+    the supply is too small; exactly 0 when no limit is reached."""
+    sc = scenario("setpoint", None, 0.5)
+
+    def run(hw):
+        final, _ = rollout(*_cfg_data(make_setup(Params.paper(), sc.reference, duration=sc.duration,
+                                                  alpha0=sc.alpha0, hardware=hw)))
+        return final
+
+    hw = hwm.realistic("paper")
+    per_volt = hw.gear_ratio * hw.torque_constant / hw.resistance
+    weak = run(hw.replace(voltage_limit=2.0))
+    vd = float(weak.hw.max_abs_voltage_demand)
+    assert vd > 2.0 and float(weak.metrics.sum_sq_undelivered_torque) >= ((vd - 2.0) * per_volt) ** 2 * (1 - 1e-5)
+    # Negative control: limits no command reaches give exactly nothing undelivered (the term cannot
+    # be on without a limit acting), and neither does an ideal run (no motors).
+    ample = run(hw.replace(voltage_limit=1e3, current_limit=1e3))
+    assert float(ample.hw.max_abs_voltage_demand) < 1e3 and float(ample.metrics.sum_sq_undelivered_torque) == 0.0
+    ideal, _ = rollout(*_cfg_data(make_setup(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0)))
+    assert float(ideal.metrics.sum_sq_undelivered_torque) == 0.0
+
+
+def _cfg_data(setup):
+    return setup.config, setup.data
+
+
 def test_motors_need_the_underactuated_mode():
     with pytest.raises(ValueError, match="use mode 'underactuated'"):
         make_setup(Params.paper(), duration=0.1, mode="fully-actuated", hardware=hwm.realistic("paper"))

@@ -29,14 +29,17 @@ def _case(mu=MU, steps=STEPS, batch=5):
 
 
 def _jax(cfg, plants, cp, ref, dist, dtype):
-    """(final state (B, 8), status, metrics (B, 16), x0) of the JAX rollout in `dtype`."""
+    """(final state (B, 8), status, metrics (B, 16): those the native code has, x0) of the JAX rollout in `dtype`."""
     cpd, refd, distd, pld = cast_floats((cp, ref, dist, plants), dtype)
     x0 = initial_state(cfg, cpd.nominal, refd, 0.02, dtype)
     data = SetupData(cpd.nominal, cpd.nominal, cpd, refd, distd, x0)
     final = jax.jit(jax.vmap(lambda pl: rollout(cfg, data._replace(plant=pl))[0]))(pld)
     state = np.stack([np.asarray(v) for v in final.x], -1)
     metrics = np.stack([np.asarray(v) for v in final.metrics], -1)
-    return state, np.asarray(final.status), metrics, np.array([float(v) for v in x0])
+    # The native code has every metric but the DC motors' undelivered torque (the last), which is
+    # exactly 0 on this ideal hardware.
+    assert Metrics._fields[nat.N_METRICS:] == ("sum_sq_undelivered_torque",) and not np.any(metrics[:, nat.N_METRICS:])
+    return state, np.asarray(final.status), metrics[:, :nat.N_METRICS], np.array([float(v) for v in x0])
 
 
 def _native(build, dtype, cfg, plants, cp, ref, dist, x0, **kw):
@@ -63,7 +66,7 @@ def test_native_matches_jax_rollout_float64(x64, build):
     # of the reference's derivatives (Taylor jets here, nested jvp there), amplified over 400 steps.
     np.testing.assert_allclose(st, js, rtol=1e-10, atol=1e-12)
     np.testing.assert_array_equal(status, jst)
-    assert met.shape[1] == len(Metrics._fields) == 16  # every metric, the contact ones included
+    assert met.shape[1] == nat.N_METRICS == 16  # every metric of an ideal robot, the contact ones included
     np.testing.assert_allclose(met, jm, rtol=1e-10, atol=1e-12)
     # the work compared includes saturation, the contact check and its freeze
     assert set(status.tolist()) == {OK, SLIP}

@@ -522,3 +522,19 @@ def test_measurement_noise_is_a_common_random_number_of_each_robot():
     assert np.all(shared.losses != e1.losses)
     quiet = Problem(ProblemSpec(objective="cvar", samples=2, val_samples=2, duration=0.5, save_every=5))
     assert quiet.train_robots.noise_seed is None and quiet.val_robots.noise_seed is None
+
+
+def test_the_loss_charges_torque_the_motors_could_not_give():
+    import jax.numpy as jnp
+
+    from tuning.loss import LossWeights, robot_loss
+    from twsbr_jax.sim.scan import Metrics
+
+    w = LossWeights()
+    zero = Metrics.zeros(jnp.zeros(()))
+    assert float(robot_loss(zero, 100, 1.0, w)) == 0.0  # negative control: nothing asked, nothing charged
+    m = zero._replace(sum_sq_undelivered_torque=jnp.asarray(2.0))
+    # Like torque beyond a torque limit: the same weight, per control step.
+    assert float(robot_loss(m, 100, 1.0, w)) == pytest.approx(w.torque_excess * 2.0 / 100)
+    assert float(robot_loss(m, 100, 1.0, w)) == float(robot_loss(zero._replace(sum_sq_torque_excess=jnp.asarray(2.0)),
+                                                                 100, 1.0, w))

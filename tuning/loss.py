@@ -7,7 +7,8 @@ horizon or dt):
       + w_head  mean (theta_d - theta)^2  heading error [rad^2]
       + w_tilt  mean (alpha_d - alpha)^2  tilt error against the lean feed-forward [rad^2]
       + w_eff   mean (tau_R^2 + tau_L^2)  control effort [(N m)^2]
-      + w_exc   mean excess^2             torque beyond the torque limit [(N m)^2]
+      + w_exc   mean excess^2             torque beyond the torque limit, and with DC motors the
+                                          torque the supply and the driver could not give [(N m)^2]
       + w_tv    TV(tau) / T               chattering: total variation of the torques per second
       + w_bar   mean (|alpha| - fall/2)_+^2   fall barrier [rad^2]
       + w_bar   0.25 x (steps frozen by a wheel liftoff or slip) / steps   contact failure
@@ -21,6 +22,10 @@ Default weights (`LossWeights`) and why:
   are mostly the feed-forward the trajectory needs (mean square about 0.018 (N m)^2, i.e.
   1.8e-8 in L): a larger weight would make "track worse" the cheapest way to lower the loss.
 - torque excess 1 /(N m)^2: 0.01 N m over the limit, held, costs as much as 10 mm of error.
+  With DC motors the same term holds what the motors could not give: each volt the controller's
+  motor model asks above the supply is N Kt / R of torque (0.45 N m/V on the paper's realistic
+  profile), each ampere the driver cuts N Kt (0.9 N m/A). So a gain set that asks for more than
+  the hardware has pays for it as for torque beyond a limit, whichever limit it is.
 - chattering 1e-7 s/(N m): the default gains give about 0.2 N m/s (2e-8 in L); a chattering
   controller (TV one or two orders higher) is penalised at the level of the tracking cost.
 - fall barrier 1 /rad^2: once the robot falls its state freezes past the fall angle
@@ -69,7 +74,7 @@ def robot_loss(metrics, steps: int, duration: float, w: LossWeights):
         + w.heading * m.sum_sq_heading_error / steps
         + w.tilt * m.sum_sq_tilt_error / steps
         + w.effort * m.sum_sq_effort / steps
-        + w.torque_excess * m.sum_sq_torque_excess / steps
+        + w.torque_excess * (m.sum_sq_torque_excess + m.sum_sq_undelivered_torque) / steps
         + w.chattering * m.torque_variation / duration
         + w.tilt_barrier * (m.sum_sq_tilt_excess + m.contact_barrier) / steps
     )
@@ -81,8 +86,9 @@ def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: f
     The tracking, effort, excess and barrier terms come from the decimated trajectory (one
     residual per saved step and component, scaled by sqrt(w / n)): their squares average the
     same quantities as the streaming means, sampled every save_every steps. The total variation
-    is not a sum of squares; it enters as one residual sqrt(w_tv TV / T), and the contact
-    failure term as one residual sqrt(w_bar barrier / steps).
+    is not a sum of squares; it enters as one residual sqrt(w_tv TV / T), the contact
+    failure term as one residual sqrt(w_bar barrier / steps), and the torque DC motors could not
+    give as one residual sqrt(w_exc undelivered / steps).
     """
     st, ref, u = records.state, records.reference, records.command
     n = st.X.shape[-1]
@@ -101,9 +107,12 @@ def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: f
     lim = jnp.where(finite_limit, torque_limit, 0.0)
     for ui in u[:2]:
         parts.append(sc(w.torque_excess) * jnp.where(finite_limit, jnp.maximum(jnp.abs(ui) - lim, 0.0), 0.0))
+    # What DC motors could not give, as one residual from the streaming sum (0 without motors).
+    undelivered = safe_sqrt(w.torque_excess * metrics.sum_sq_undelivered_torque / steps)
     tv = safe_sqrt(w.chattering * metrics.torque_variation / duration, floor=1e-30)
     contact = safe_sqrt(w.tilt_barrier * metrics.contact_barrier / steps)  # liftoff / slip, like a fall
-    return jnp.concatenate([jnp.ravel(p) for p in parts] + [jnp.reshape(tv, (1,)), jnp.reshape(contact, (1,))])
+    return jnp.concatenate([jnp.ravel(p) for p in parts]
+                           + [jnp.reshape(v, (1,)) for v in (tv, contact, undelivered)])
 
 
 # ------------------------------------------------------------------ risk over a batch

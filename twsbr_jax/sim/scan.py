@@ -55,6 +55,9 @@ class Metrics(NamedTuple):
     min_normal_force: Any  # [N], the smaller wheel's, over the steps run (starts at the largest float)
     max_friction_ratio_sq: Any  # the largest (|tangential| / normal force)^2 of a wheel (N > 0)
     contact_barrier: Any  # 0.25 per step frozen by liftoff or slip (the tuner's failure term)
+    # With DC motors, per control step: the squared wheel torque [(N m)^2] the supply and the
+    # driver could not give (`_hardware_substeps`); 0 without motors.
+    sum_sq_undelivered_torque: Any
 
     @classmethod
     def zeros(cls, zero):
@@ -140,8 +143,11 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
     delay line; integration step j of the period applies the command of period
     floor((k S + j - n) / S), n = round(delay / dt) integration steps of delay, S = substeps:
     a delay of whole periods shifts by whole periods, a fractional one switches commands inside
-    the period. Commands from before t = 0 are zero. Returns the state, the hardware carry and
-    the wheel contact's (smallest normal force, largest squared friction ratio) over the steps.
+    the period. Commands from before t = 0 are zero. Returns the state, the hardware carry, the
+    wheel contact's (smallest normal force, largest squared friction ratio) over the steps, and
+    the squared wheel torque [(N m)^2] the motors could not give (summed over the wheels: the
+    voltage asked above the supply times N Kt / R, and the mean over the steps of the current
+    the driver cut times N Kt; 0 without motors): `Metrics.sum_sq_undelivered_torque`.
     """
     hwc = cfg.hardware
     S, dt = cfg.substeps, cfg.dt
@@ -155,6 +161,10 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         demand = (hwm.voltage_demand(hw_nom, u[0], wr), hwm.voltage_demand(hw_nom, u[1], wl))
         act = (hwm.applied_voltage(hw_nom, demand[0]), hwm.applied_voltage(hw_nom, demand[1]), zero)
         max_vd = jnp.maximum(hcarry.max_abs_voltage_demand, jnp.maximum(jnp.abs(demand[0]), jnp.abs(demand[1])))
+        # The torque the supply cannot give, as the controller's own motor model sees it: each
+        # volt asked above the supply is N Kt / R of wheel torque not delivered.
+        per_volt = hw_nom.gear_ratio * hw_nom.torque_constant / hw_nom.resistance
+        undelivered_sq = sum((jnp.maximum(jnp.abs(d) - hw_nom.voltage_limit, 0.0) * per_volt) ** 2 for d in demand)
     act = tuple(materialize(a) for a in act)
     history = ()
     if hwc.delay_slots:
@@ -170,6 +180,8 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         per_step = [act] * S
 
     max_v, max_i, max_id = hcarry.max_abs_voltage, hcarry.max_abs_current, hcarry.max_abs_current_demand
+    if not hwc.motors:
+        undelivered_sq = zero
     xn = x
     n_min, ratio_sq = None, None
     for j in range(S):
@@ -182,13 +194,18 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
             max_v = jnp.maximum(max_v, jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])))
             max_i = jnp.maximum(max_i, jnp.minimum(asked, hw.current_limit))  # |clip(i)| = min(|i|, limit)
             max_id = jnp.maximum(max_id, asked)
+            # ... and each ampere the driver cuts is N Kt of wheel torque (averaged over the substeps).
+            per_amp = hw.gear_ratio * hw.torque_constant
+            undelivered_sq = undelivered_sq + sum(
+                (jnp.maximum(jnp.abs(hwm.current_demand(hw, v, w)) - hw.current_limit, 0.0) * per_amp) ** 2
+                for v, w in zip(volts, (wr, wl))) / S
         else:
             accel = _plant_accel(cfg, plant, disturbance, cmd, consts)
         tj, xj = t + j * dt, xn
         xn, acc = step_and_accel(accel, tj, xj, dt)
         nj, rj = _contact(kc, disturbance, tj, xj, acc)  # as in the ideal path (rollout)
         n_min, ratio_sq = (nj, rj) if j == 0 else (jnp.minimum(n_min, nj), jnp.maximum(ratio_sq, rj))
-    return xn, HardwareCarry(history, max_v, max_i, None, max_vd, max_id), n_min, ratio_sq
+    return xn, HardwareCarry(history, max_v, max_i, None, max_vd, max_id), n_min, ratio_sq, undelivered_sq
 
 
 def _motor_accel(consts, hw, disturbance: Disturbance, volts):
@@ -306,10 +323,11 @@ def rollout(cfg: RolloutConfig, data: SetupData):
                 nj, rj = _contact(kc, disturbance, tj, xj, acc)
                 n_min, ratio_sq = (nj, rj) if j == 0 else (jnp.minimum(n_min, nj), jnp.maximum(ratio_sq, rj))
             hw_new = ()
+            undelivered_sq = None
         else:
             rates = estimate.wheel_rates if hwc.sensors else None
-            xn, hw_new, n_min, ratio_sq = _hardware_substeps(cfg, plant, nominal, disturbance, consts, kc, hw, hw_nom,
-                                                             step_and_accel, u, meas, x, t, carry.hw, rates)
+            xn, hw_new, n_min, ratio_sq, undelivered_sq = _hardware_substeps(
+                cfg, plant, nominal, disturbance, consts, kc, hw, hw_nom, step_and_accel, u, meas, x, t, carry.hw, rates)
             hw_new = hw_new._replace(estimator=est_state)
         ref_int = tuple(a + b for a, b in zip(carry.ref_int, row.increment))
         xn = State(*(materialize(v) for v in xn))
@@ -366,6 +384,8 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             max_friction_ratio_sq=jnp.where(alive & ~jnp.isnan(ratio_sq), jnp.maximum(m.max_friction_ratio_sq, ratio_sq),
                                             m.max_friction_ratio_sq),
             contact_barrier=m.contact_barrier + jnp.where((status == LIFTOFF) | (status == SLIP), 0.25, 0.0),
+            sum_sq_undelivered_torque=m.sum_sq_undelivered_torque
+            + (0.0 if undelivered_sq is None else jnp.where(alive, undelivered_sq, 0.0)),
         )
         new = Carry(x_new, ref_int, cstate, u, status, k + 1, metrics, hw_new)
         rec = None
