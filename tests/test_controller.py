@@ -394,3 +394,21 @@ def test_vmap_of_grad_equals_a_loop_of_grads(x64):
             # float64 additions) differs: measured up to 6e-14 relative after 300 steps, where a
             # mix-up between robots (plants 20 % apart) would show as 1e-2 or more.
             np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * np.max(np.abs(a)))
+
+
+def test_excite_reference_is_the_documented_motion():
+    from twsbr_jax.scenarios.named import scenario
+    from twsbr_jax.scenarios.references import flat_derivatives
+
+    ref = scenario("excite").reference
+    (th, om, _), (v, _, _) = flat_derivatives(ref, jnp.asarray(0.0), 2)
+    # At rest in speed with heading 0, turning at the peak yaw rate (0.7 + 0.3 of turn_rate).
+    assert float(th) == 0.0 and float(v) == 0.0 and float(om) == pytest.approx(ref.turn_rate, rel=1e-6)
+    t = jnp.linspace(0.0, 20.0, 4001)
+    speeds = jax.vmap(lambda s: ref.flat(s)[1])(t)
+    rates = jax.vmap(lambda s: flat_derivatives(ref, s, 1)[0][1])(t)
+    # Both directions of driving and of turning, within the stated peaks.
+    assert float(jnp.max(jnp.abs(speeds))) <= ref.speed and float(jnp.min(speeds)) < -0.5 * ref.speed
+    assert float(jnp.max(jnp.abs(rates))) <= ref.turn_rate * (1 + 1e-6) and float(jnp.min(rates)) < -0.5 * ref.turn_rate
+    # Negative control: --ref-param changes it.
+    assert scenario("excite", {"speed": 0.1}).reference.speed == 0.1
