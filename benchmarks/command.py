@@ -4,8 +4,15 @@ markdown table DIR/bench.md and the plot DIR/bench.png."""
 from __future__ import annotations
 
 
+# --device: the JAX platform the JAX rows run on (the numba and C baselines run on the host CPU).
+PLATFORMS = {"cpu": "cpu", "gpu": "cuda", "tpu": "tpu"}
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer, smaller points (under 3 minutes)")
+    parser.add_argument("--device", choices=sorted(PLATFORMS), default="cpu",
+                        help="where the JAX rows run (default cpu; gpu needs a CUDA jaxlib); the numba and "
+                             "C baselines always run on this host's CPU")
     parser.add_argument("--out", default="bench_out", help="output directory (default bench_out)")
 
 
@@ -20,6 +27,7 @@ def run(args) -> int:
 
     if importlib.util.find_spec("numba") is None:  # the numba baseline: fail before any work
         raise UserError("numba is not installed; the benchmarks need it: pip install -e '.[bench]'")
+    _select_device(args.device, UserError)
     out = prepare_out(args.out)
     res = run_suite(quick=args.quick)
     # One unit: the previous report or this one, never a mix (bench.json, the manifest, last).
@@ -39,3 +47,25 @@ def run(args) -> int:
         print(nat["skipped"])
     print(f"wrote {out / 'bench.json'}, {out / 'bench.md'}, {out / 'bench.png'}")
     return 0
+
+
+def _select_device(device: str, error) -> None:
+    """Make `device` JAX's default platform before any backend starts; `error` (one line, exit 2)
+    when this JAX has no such backend. The CPU-only program tricks (`twsbr_jax.backend`) and XLA
+    flags (`twsbr_jax.host`) then stay off by themselves: they apply to XLA:CPU only.
+
+    Whether the backend exists is asked of a child process: a failed backend start leaves JAX's
+    backend state broken in the process that tried (and a library caller's process keeps its own)."""
+    import subprocess
+    import sys
+
+    import jax
+
+    if device != "cpu":
+        probe = (f"import jax; jax.config.update('jax_platforms', {PLATFORMS[device]!r}); "
+                 "print(jax.devices()[0].platform)")
+        r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+        if r.returncode != 0 or r.stdout.strip() in ("", "cpu"):
+            raise error(f"--device {device}: this JAX installation has no {device} backend "
+                        f"(for a GPU: pip install 'jax[cuda12]'; for a TPU: 'jax[tpu]')")
+    jax.config.update("jax_platforms", PLATFORMS[device])

@@ -169,6 +169,21 @@ def test_bench_without_numba_exits_2_before_any_work(tmp_path, monkeypatch, caps
     assert "numba is not installed" in capsys.readouterr().err and not out.exists()
 
 
+def test_bench_on_a_device_this_host_lacks_exits_2_before_any_work(tmp_path, capsys):
+    """`twsbr bench --device gpu` is how the suite runs on a GPU; here there is none: one line
+    naming --device, exit 2, nothing written, and JAX's platform choice left as it was."""
+    import jax
+
+    from twsbr_jax.cli.main import main
+
+    before = jax.config.jax_platforms
+    out = tmp_path / "b"
+    assert main(["bench", "--quick", "--device", "gpu", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--device gpu" in err[0] and not out.exists(), err
+    assert jax.config.jax_platforms == before and jax.devices()[0].platform == "cpu"
+
+
 @pytest.mark.slow  # the realistic profile's gradient compiles for most of a minute
 def test_hardware_cost_measures_the_realistic_profile_against_the_ideal(x64):
     """The bench's realistic-hardware row at a tiny size: both programs run the same robot-steps
