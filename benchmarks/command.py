@@ -64,8 +64,15 @@ def _select_device(device: str, error) -> None:
     if device != "cpu":
         probe = (f"import jax; jax.config.update('jax_platforms', {PLATFORMS[device]!r}); "
                  "print(jax.devices()[0].platform)")
-        r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+        try:
+            r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+        except subprocess.TimeoutExpired:
+            raise error(f"--device {device}: starting JAX's {device} backend took over 2 minutes") from None
         if r.returncode != 0 or r.stdout.strip() in ("", "cpu"):
             raise error(f"--device {device}: this JAX installation has no {device} backend "
                         f"(for a GPU: pip install 'jax[cuda12]'; for a TPU: 'jax[tpu]')")
     jax.config.update("jax_platforms", PLATFORMS[device])
+    got = jax.devices()[0].platform  # a process whose backends had started keeps them (a library caller)
+    if (got == "cpu") != (device == "cpu"):
+        raise error(f"--device {device}: this process's JAX had already started on {got}; run twsbr bench "
+                    "in a fresh process")

@@ -199,6 +199,9 @@ def test_undelivered_torque_counts_what_the_supply_and_driver_could_not_give():
     assert float(ample.hw.max_abs_voltage_demand) < 1e3 and float(ample.metrics.sum_sq_undelivered_torque) == 0.0
     ideal, _ = rollout(*_cfg_data(make_setup(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0)))
     assert float(ideal.metrics.sum_sq_undelivered_torque) == 0.0
+    # The driver's current limit counts too: ample voltage, a 0.3 A driver.
+    cut = run(hw.replace(voltage_limit=1e3, current_limit=0.3))
+    assert float(cut.hw.max_abs_current_demand) > 0.3 and float(cut.metrics.sum_sq_undelivered_torque) > 0.0
 
 
 def _cfg_data(setup):

@@ -11,15 +11,17 @@ from twsbr_jax.identification.identified import MAX_RELATIVE, STD_MULTIPLE, load
 
 # A robot 40 % heavier than the paper preset (2.5 kg body): outside its +-20 % box.
 MASS, MASS_SE = 3.5, 0.05
-HEIGHT, HEIGHT_SE = 0.30, 0.2  # a poorly identified centre-of-mass height: the 50 % cap binds
+HEIGHT, HEIGHT_SE = 0.30, 0.1  # a loosely identified centre-of-mass height (33 %): the 50 % cap binds
 
 
 def _identified(path, **changes):
-    rec = {"fields": ["body_mass", "com_height", "body_inertia_yaw"], "preset": "paper",
-           "estimates": {"body_mass": MASS, "com_height": HEIGHT, "body_inertia_yaw": 0.5},
-           "std_errors": {"body_mass": MASS_SE, "com_height": HEIGHT_SE, "body_inertia_yaw": 0.01},
-           "identifiable": {"body_mass": True, "com_height": False, "body_inertia_yaw": False},
-           "warnings": ["body_inertia_yaw: not identifiable: the fit ran to 0.5 kg m^2, 10x from its start"]}
+    rec = {"fields": ["body_mass", "com_height", "body_inertia_yaw", "wheel_mass"], "preset": "paper",
+           "estimates": {"body_mass": MASS, "com_height": HEIGHT, "body_inertia_yaw": 0.5, "wheel_mass": 0.4},
+           "std_errors": {"body_mass": MASS_SE, "com_height": HEIGHT_SE, "body_inertia_yaw": 0.01, "wheel_mass": 0.3},
+           "identifiable": {"body_mass": False, "com_height": False, "body_inertia_yaw": False, "wheel_mass": False},
+           "warnings": ["body_inertia_yaw: not identifiable: the fit ran to 0.5 kg m^2, 10x from its start",
+                        "wheel_mass: not identifiable: standard error 0.3 kg (above 50% relative)",
+                        "body_mass and com_height: not identifiable separately: correlation -0.9990"]}
     rec.update(changes)
     path.write_text(json.dumps(rec))
     return path
@@ -29,9 +31,11 @@ def test_identified_file_becomes_nominal_model_and_box(tmp_path):
     ident = load_identified(_identified(tmp_path / "identified.json"), "paper")
     assert ident.plant == {"body_mass": MASS, "com_height": HEIGHT}
     assert ident.half_widths["body_mass"] == pytest.approx(STD_MULTIPLE * MASS_SE)
-    assert ident.half_widths["com_height"] == pytest.approx(MAX_RELATIVE * HEIGHT)  # 3 x 0.2 m capped
-    # The field the fit ran to the edge with keeps the preset's value and spread, and says so.
-    assert "body_inertia_yaw" in ident.kept and "body_inertia_yaw" not in ident.plant
+    assert ident.half_widths["com_height"] == pytest.approx(MAX_RELATIVE * HEIGHT)  # 3 x 0.1 m capped
+    # Fields flagged only for their correlation keep their estimates (the box holds the
+    # combination); the field the fit ran to the edge with, and the one whose standard error is
+    # too large, keep the preset's value and spread, and say so.
+    assert ident.kept.keys() == {"body_inertia_yaw", "wheel_mass"} and not set(ident.kept) & set(ident.plant)
     spec = dict(ident.uncertainty(0.2).params)
     assert spec["body_mass"].abs == pytest.approx(0.15) and spec["body_mass"].rel == 0.0
     assert spec["body_inertia_yaw"].rel == 0.2 and spec["wheel_mass"].rel == 0.2  # the preset's spread
@@ -39,7 +43,8 @@ def test_identified_file_becomes_nominal_model_and_box(tmp_path):
 
 @pytest.mark.parametrize("bad,needle", [
     ({"preset": "twipr"}, "'twipr' preset"),
-    ({"estimates": {"body_mass": None, "com_height": 0.3, "body_inertia_yaw": 0.5}}, "estimate of body_mass"),
+    ({"estimates": {"body_mass": None, "com_height": 0.3, "body_inertia_yaw": 0.5, "wheel_mass": 0.4}},
+     "estimate of body_mass"),
     ({"fields": ["body_mas"]}, "'body_mas'"),
     ("not json", "not JSON"),
     ({"std_errors": None, "fields": None}, None),
@@ -119,3 +124,36 @@ def test_tuning_problem_on_the_identified_robot(tmp_path):
     assert np.allclose(np.abs(m[:12] - MASS), w, rtol=1e-5) and np.all(np.abs(m[12:] - MASS) < w)
     assert np.all(np.abs(np.asarray(pb.val_robots.plant.body_mass) - MASS) < w)
     assert "spread" in spec.to_dict() and "spread" not in ProblemSpec().to_dict()
+
+
+def test_tuning_robots_draw_the_identified_hardware(tmp_path):
+    """A fitted gyro bias (a hardware field) is the centre of the tuner's robots' drawn biases;
+    the controller's model keeps the estimate; a spec the tuner cannot draw is refused."""
+    from tuning.problem import Problem, ProblemSpec
+    from twsbr_jax.model import hardware as hwm
+    from twsbr_jax.montecarlo.uncertainty import Spread, UncertaintySpec
+    from twsbr_jax.sim.setup import make_setup
+
+    bias, se = 0.008, 3e-4
+    ident = load_identified(_identified(tmp_path / "id.json", fields=["gyro_bias_pitch"],
+                                        estimates={"gyro_bias_pitch": bias}, std_errors={"gyro_bias_pitch": se},
+                                        warnings=[]), "paper")
+    hw = ident.apply_hardware(hwm.realistic("paper"))
+    setup = make_setup(duration=0.1, hardware=hw, switching="tanh")
+    spec = ProblemSpec(scenario="setpoint", objective="cvar", samples=8, val_samples=4, duration=0.1,
+                       dtype="float32", spread=ident.uncertainty(0.2))
+    pb = Problem(spec, setup)
+    drawn = np.asarray(pb.train_robots.hardware.gyro_bias_pitch)
+    assert np.all(np.abs(drawn - bias) <= 3 * se * (1 + 1e-5)) and np.ptp(drawn) > se
+    assert float(pb.setup.data.hardware_nominal.gyro_bias_pitch) == pytest.approx(bias)
+    # Each robot keeps its own sensor stream, inside its drawn hardware.
+    np.testing.assert_array_equal(np.asarray(pb.train_robots.hardware.sensor_seed), np.asarray(pb.train_robots.sensor_seed))
+    # Negative control: the default box draws no hardware.
+    assert Problem(ProblemSpec(scenario="setpoint", objective="cvar", samples=8, val_samples=4, duration=0.1,
+                               dtype="float32"), setup).train_robots.hardware is None
+    with pytest.raises(ValueError, match="disturbance or initial-state"):
+        ProblemSpec(objective="cvar", spread=UncertaintySpec(initial=(("alpha", Spread(abs=0.1)),)))
+    with pytest.raises(ValueError, match="no motors"):
+        Problem(ProblemSpec(scenario="setpoint", objective="cvar", samples=8, val_samples=4, duration=0.1,
+                            dtype="float32", spread=UncertaintySpec(hardware=(("resistance", Spread(rel=0.1)),))),
+                make_setup(duration=0.1, hardware=hwm.ideal().replace(delay=0.002), switching="tanh"))

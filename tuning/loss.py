@@ -80,15 +80,16 @@ def robot_loss(metrics, steps: int, duration: float, w: LossWeights):
     )
 
 
-def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: float, torque_limit, w: LossWeights):
+def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: float, torque_limit, w: LossWeights,
+                    motors: bool = False):
     """The residual vector r of one robot, sum(r^2) ~= L (for Gauss-Newton / LM).
 
     The tracking, effort, excess and barrier terms come from the decimated trajectory (one
     residual per saved step and component, scaled by sqrt(w / n)): their squares average the
     same quantities as the streaming means, sampled every save_every steps. The total variation
     is not a sum of squares; it enters as one residual sqrt(w_tv TV / T), the contact
-    failure term as one residual sqrt(w_bar barrier / steps), and the torque DC motors could not
-    give as one residual sqrt(w_exc undelivered / steps).
+    failure term as one residual sqrt(w_bar barrier / steps), and (`motors`: the run has DC
+    motors) the torque they could not give as one residual sqrt(w_exc undelivered / steps).
     """
     st, ref, u = records.state, records.reference, records.command
     n = st.X.shape[-1]
@@ -107,12 +108,13 @@ def robot_residuals(metrics, records, steps: int, duration: float, fall_angle: f
     lim = jnp.where(finite_limit, torque_limit, 0.0)
     for ui in u[:2]:
         parts.append(sc(w.torque_excess) * jnp.where(finite_limit, jnp.maximum(jnp.abs(ui) - lim, 0.0), 0.0))
-    # What DC motors could not give, as one residual from the streaming sum (0 without motors).
-    undelivered = safe_sqrt(w.torque_excess * metrics.sum_sq_undelivered_torque / steps)
     tv = safe_sqrt(w.chattering * metrics.torque_variation / duration, floor=1e-30)
     contact = safe_sqrt(w.tilt_barrier * metrics.contact_barrier / steps)  # liftoff / slip, like a fall
-    return jnp.concatenate([jnp.ravel(p) for p in parts]
-                           + [jnp.reshape(v, (1,)) for v in (tv, contact, undelivered)])
+    extra = [tv, contact]
+    if motors:  # (static) what DC motors could not give, one residual from the streaming sum; runs
+        # without motors keep the residual vector they had (and their LM checkpoints with it)
+        extra.append(safe_sqrt(w.torque_excess * metrics.sum_sq_undelivered_torque / steps))
+    return jnp.concatenate([jnp.ravel(p) for p in parts] + [jnp.reshape(v, (1,)) for v in extra])
 
 
 # ------------------------------------------------------------------ risk over a batch

@@ -154,6 +154,16 @@ class ProblemSpec:
             raise ValueError(f"uncertainty {self.uncertainty} must lie in [0, 1)")
         if not (0 <= self.corners <= min(self.samples, 24)):
             raise ValueError(f"corners {self.corners} must lie in [0, min(samples, 24)]")
+        if self.spread is not None:
+            from twsbr_jax.montecarlo.uncertainty import UncertaintySpec
+
+            if not isinstance(self.spread, UncertaintySpec):
+                raise ValueError(f"spread must be None or a montecarlo.uncertainty.UncertaintySpec, got {self.spread!r}")
+            if self.spread.disturbance_ranges or self.spread.disturbance_base or self.spread.initial:
+                # The tuner's robots are plants and hardware: a disturbance or start drawn per robot
+                # would be dropped without a word.
+                raise ValueError("spread: the tuner draws plant and hardware fields only; this spec also draws "
+                                 "disturbance or initial-state fields")
 
     def robot_spread(self):
         """The `UncertaintySpec` the robust objectives' robots are drawn from."""
@@ -227,6 +237,10 @@ class Problem:
             raise TypeError("Problem(spec, setup) takes no further options: change the Setup instead")
         if jnp.dtype(setup.dtype) != jnp.dtype(self.dtype):
             raise ValueError(f"the setup's dtype {jnp.dtype(setup.dtype).name} differs from the spec's {spec.dtype}")
+        if spec.objective != "nominal":  # the hardware the drawn robots need (ValueError naming a missing one)
+            from twsbr_jax.montecarlo.experiment import with_hardware_spreads
+
+            setup = with_hardware_spreads(setup, spec.robot_spread())
         se = spec.save_every
         steps = setup.config.steps - setup.config.steps % se
         if steps < 1:
@@ -364,7 +378,7 @@ class Problem:
         def one(z, robot):
             final, recs = self._final(z, robot, self.cfg_rec, box)
             return robot_residuals(final.metrics, recs, self.steps, self.duration, self.cfg.fall_angle,
-                                   robot.plant.torque_limit, s.weights)
+                                   robot.plant.torque_limit, s.weights, motors=self.cfg.hardware.motors)
 
         r = self._per_robot(one, z, self.train_robots)  # (N, R)
         r = jnp.where(jnp.isfinite(r), r, 1.0)

@@ -83,5 +83,10 @@ class LM:
         st = self.init(d["y"])
         dyn, static = eqx.partition(st["state"], eqx.is_array)
         treedef = jax.tree.structure(dyn)
+        want = [np.shape(v) for v in jax.tree.leaves(dyn)]
+        got = [np.shape(v) for v in d["leaves"]]
+        if want != got:  # e.g. a checkpoint of another residual vector (written by another version)
+            raise ValueError(f"the checkpoint's Levenberg-Marquardt state has shapes {got}, this problem's {want}: "
+                             "it was written for another problem or version; start without --resume")
         dyn = jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]])
         return {"y": jnp.asarray(d["y"], self.pr.dtype), "state": eqx.combine(dyn, static), "k": d["k"]}

@@ -78,7 +78,9 @@ class Identification(NamedTuple):
           estimate reads plus the sensor's noise (sqrt(RMS^2 + noise std^2)), or less than
           1 / SCALE_MISFIT of it: the same robot tracking the same reference with the same
           controller reads about the same, a gyro in deg/s reads 57x, torques in mN m 1000x (the
-          fit itself does not show those: its second pass weights each channel by its own residual);
+          fit itself does not show those: its second pass weights each channel by its own residual).
+          Channels whose predicted signal is under 3 noise stds are not judged (a yaw rate on a
+          straight line is bias and noise: a real vibration there would read as a scale);
         - a field the fit ran to the edge of its range while the log determines it well (its
           relative standard error at most HUGE_RELATIVE): the data pull it there, which a robot
           the preset describes does not do (a field the log simply does not inform is a warning).
@@ -86,8 +88,14 @@ class Identification(NamedTuple):
         if self.measured is not None and self.predicted is not None:
             pred = np.concatenate([np.asarray(self.predicted), np.asarray(self.predicted_torque)])
             noise = np.zeros(len(CHANNELS)) if self.noise_std is None else np.asarray(self.noise_std)
-            for c, m, q, sd in zip(CHANNELS, np.asarray(self.measured), pred, noise):
-                rm, rq = float(np.sqrt(np.mean(m**2))), float(np.sqrt(np.mean(q**2) + sd**2))
+            measured = np.asarray(self.measured)
+            if measured.shape != pred.shape or len(pred) != len(CHANNELS):
+                raise ValueError(f"measured {measured.shape} and predicted {pred.shape} readings differ in shape")
+            for c, m, q, sd in zip(CHANNELS, measured, pred, noise):
+                signal = float(np.sqrt(np.mean(q**2)))
+                if signal < 3 * sd:
+                    continue  # a channel the motion hardly moves (yaw rate on a line): its scale says nothing
+                rm, rq = float(np.sqrt(np.mean(m**2))), float(np.sqrt(signal**2 + sd**2))
                 if rq > 0 and not (1 / SCALE_MISFIT <= rm / rq <= SCALE_MISFIT):
                     return (f"column {c!r} is {rm / rq:.3g}x the replay's readings at the estimate (RMS {rm:.4g} "
                             f"against {rq:.4g} {CHANNEL_UNITS[c]}): the log's units do not fit this robot, or it is "

@@ -9,8 +9,9 @@ What it becomes:
 - the uncertainty box: such a field is drawn uniformly within estimate +- STD_MULTIPLE standard
   errors (never wider than +-MAX_RELATIVE of a positive field's estimate); every other uncertain
   field keeps the preset's spread (`--uncertainty`, +-20 % by default).
-- A fitted field the fit did not determine (no standard error, or run to the edge of its range)
-  keeps the preset's value and spread: it is listed in `Identified.kept`, and the commands say so.
+- A fitted field the fit did not determine (no standard error, a standard error `identify` calls
+  too large, or run to the edge of its range) keeps the preset's value and spread: it is listed in
+  `Identified.kept`, and the commands say so.
   Fields flagged only for a correlation with another one keep their estimates and marginal boxes:
   the product of the marginal intervals holds the correlated combination the log fixes (and
   robots off it, so the box is conservative).
@@ -86,7 +87,8 @@ class Identified(NamedTuple):
 
 
 def load_identified(path, preset: str) -> Identified:
-    """Read an `identified.json` written by `twsbr identify` for the preset `preset`; ValueError
+    """Read an `identified.json` written by `twsbr identify` for the preset `preset` (a field's own
+    warnings, those starting with its name, decide whether it was determined); ValueError
     in one line naming the file and what is wrong with it."""
     from twsbr_jax.io import read_text
 
@@ -109,12 +111,15 @@ def load_identified(path, preset: str) -> Identified:
         v, s = rec["estimates"].get(name), rec["std_errors"].get(name)
         if not (isinstance(v, (int, float)) and math.isfinite(v)):
             raise ValueError(f"{where}: estimate of {name} is {v!r}, not a finite number")
-        edge = any(w.startswith(f"{name}:") and "ran to" in w for w in rec["warnings"])
+        own = [w for w in rec["warnings"] if w.startswith(f"{name}:")]  # not the pairwise correlation ones
         if s is None or not (isinstance(s, (int, float)) and math.isfinite(s) and s >= 0):
             kept[name] = "no standard error: the log does not inform it"
             continue
-        if edge:
+        if any("ran to" in w for w in own):
             kept[name] = "the fit ran to the edge of its range"
+            continue
+        if any("standard error" in w for w in own):
+            kept[name] = "its standard error is too large to use"
             continue
         w = STD_MULTIPLE * s
         if f.log:

@@ -72,27 +72,37 @@ def make_experiment(setup: Setup | Params | None = None, reference=None, *,
         raise TypeError("make_experiment(setup, spec=...) takes no further options: change the Setup instead")
     base = spec.base_disturbance(setup.data.disturbance)
     setup = setup.with_config(save_every=0, sensor_noise=base.has_noise)
-    if spec.hardware:
-        hw, cfg = setup.data.hardware, setup.config
-        if hw is None:
-            raise ValueError("the uncertainty spec draws hardware fields but the setup has no hardware (make_setup)")
-        motor = [n for n in spec.hardware_fields if n in hwm.MOTOR_FIELDS]
-        sensor = [n for n in spec.hardware_fields if n in hwm.SENSOR_FIELDS]
-        if sensor and not cfg.hardware.sensors:
-            raise ValueError(f"the uncertainty spec draws sensor field {sensor[0]!r} but the hardware has no sensors "
-                             "(use --hardware realistic or --hw-param sensors=true)")
-        if any(n.endswith("noise_density") for n in sensor) and not cfg.hardware.sensor_noise:
-            # Noise drawn from a noiseless profile: the program must draw the noise.
-            setup = setup.with_config(hardware=dataclasses.replace(cfg.hardware, sensor_noise=True))
-            cfg = setup.config
-        if motor and not cfg.hardware.motors:
-            raise ValueError(f"the uncertainty spec draws motor field {motor[0]!r} but the hardware has no motors "
-                             "(use --hardware realistic or --hw-param motors=true)")
-        # The delay line must hold the longest delay a draw can give.
-        slots = hwm.delay_slots(spec.max_delay(float(hw.delay)), cfg.control_period, cfg.dt)
-        if slots > cfg.hardware.delay_slots:
-            setup = setup.with_config(hardware=dataclasses.replace(cfg.hardware, delay_slots=slots))
+    setup = with_hardware_spreads(setup, spec)
     return Experiment(setup._replace(data=setup.data._replace(disturbance=base)), spec)
+
+
+def with_hardware_spreads(setup: Setup, spec: unc.UncertaintySpec) -> Setup:
+    """`setup` ready for the spec's hardware draws (ValueError naming a field the hardware lacks):
+    the sensor noise switched on when a noise density is drawn, the delay line long enough for
+    the longest delay a draw can give. Unchanged when the spec draws no hardware field (shared
+    with the tuner's sampled robots, `tuning.problem`)."""
+    if not spec.hardware:
+        return setup
+    hw, cfg = setup.data.hardware, setup.config
+    if hw is None:
+        raise ValueError("the uncertainty spec draws hardware fields but the setup has no hardware (make_setup)")
+    motor = [n for n in spec.hardware_fields if n in hwm.MOTOR_FIELDS]
+    sensor = [n for n in spec.hardware_fields if n in hwm.SENSOR_FIELDS]
+    if sensor and not cfg.hardware.sensors:
+        raise ValueError(f"the uncertainty spec draws sensor field {sensor[0]!r} but the hardware has no sensors "
+                         "(use --hardware realistic or --hw-param sensors=true)")
+    if any(n.endswith("noise_density") for n in sensor) and not cfg.hardware.sensor_noise:
+        # Noise drawn from a noiseless profile: the program must draw the noise.
+        setup = setup.with_config(hardware=dataclasses.replace(cfg.hardware, sensor_noise=True))
+        cfg = setup.config
+    if motor and not cfg.hardware.motors:
+        raise ValueError(f"the uncertainty spec draws motor field {motor[0]!r} but the hardware has no motors "
+                         "(use --hardware realistic or --hw-param motors=true)")
+    # The delay line must hold the longest delay a draw can give.
+    slots = hwm.delay_slots(spec.max_delay(float(hw.delay)), cfg.control_period, cfg.dt)
+    if slots > cfg.hardware.delay_slots:
+        setup = setup.with_config(hardware=dataclasses.replace(cfg.hardware, delay_slots=slots))
+    return setup
 
 
 def override_table(overrides: dict | None, dtype) -> tuple:
