@@ -63,6 +63,7 @@ def _verify(gains: str, work: Path, samples: int, duration: float) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--objective", default="nominal", choices=["nominal", "cvar"])
+    p.add_argument("--fit", default=FIT, help=f"the fields identify fits (default {FIT})")
     p.add_argument("--samples", type=int, default=16, help="training robots (cvar)")
     p.add_argument("--iterations", type=int, default=20)
     p.add_argument("--duration", type=float, default=20.0, help="tuning and verification horizon [s] (figure eight)")
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
     times["log_s"] = _run(["simulate", "--scenario", "excite", "--duration", "20", "--hardware", "realistic",
                            *_truth_flags(), "--log", "--no-plots", "--out", str(work / "log")])
     times["identify_s"] = _run(["identify", "--data", str(work / "log" / "log.csv"), "--scenario", "excite",
-                                "--hardware", "realistic", "--fit", FIT, "--no-plots", "--out", str(work / "id")])
+                                "--hardware", "realistic", "--fit", a.fit, "--no-plots", "--out", str(work / "id")])
     ident = json.loads((work / "id" / "identified.json").read_text())
     tune = ["tune", "--scenario", "figure8", "--duration", str(a.duration), "--hardware", "realistic",
             "--objective", a.objective, "--iterations", str(a.iterations), "--seed", "0", "--no-plots", "--no-progress"]
@@ -89,14 +90,14 @@ def main(argv=None) -> int:
     rows = [_verify(g, work, a.eval_samples, a.duration) for g in
             ("default", str(work / "tune_preset" / "gains.json"), str(work / "tune_identified" / "gains.json"))]
     factor = rows[1]["p95_mm"] / rows[2]["p95_mm"]
-    rec = {"true_plant": TRUE_PLANT, "true_hardware": TRUE_HW, "fit": FIT, "objective": a.objective,
+    rec = {"true_plant": TRUE_PLANT, "true_hardware": TRUE_HW, "fit": a.fit, "objective": a.objective,
            "iterations": a.iterations, "duration_s": a.duration, "eval_samples": a.eval_samples,
            "identified": {k: ident[k] for k in ("estimates", "std_errors", "identifiable", "warnings")},
            "verification": dict(zip(("default", "tuned_on_preset", "tuned_on_identified"), rows)),
            "p95_factor_preset_over_identified": factor, "wall_s": times}
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = f"identify_then_tune_{a.objective}"
+    name = f"identify_then_tune_{a.objective}" + ("" if a.fit == FIT else "_" + a.fit.replace(",", "-"))
     (out / f"{name}.json").write_text(json.dumps(rec, indent=2) + "\n")
     lines = ["| gains | success | p50 | p95 | max | max voltage asked |", "|---|---|---|---|---|---|"]
     for name, r in rec["verification"].items():
