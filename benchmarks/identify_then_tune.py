@@ -100,8 +100,8 @@ def main(argv=None) -> int:
     name = f"identify_then_tune_{a.objective}" + ("" if a.fit == FIT else "_" + a.fit.replace(",", "-"))
     (out / f"{name}.json").write_text(json.dumps(rec, indent=2) + "\n")
     lines = ["| gains | success | p50 | p95 | max | max voltage asked |", "|---|---|---|---|---|---|"]
-    for name, r in rec["verification"].items():
-        lines.append(f"| {name} | {r['success']:.0%} | {r['p50_mm']:.2f} mm | {r['p95_mm']:.2f} mm | "
+    for label, r in rec["verification"].items():
+        lines.append(f"| {label} | {r['success']:.0%} | {r['p50_mm']:.2f} mm | {r['p95_mm']:.2f} mm | "
                      f"{r['max_mm']:.2f} mm | {r['max_abs_voltage_demand_V']:.1f} V |")
     est = ", ".join(f"{k} {v:.4g} +- {ident['std_errors'][k]:.2g}" for k, v in ident["estimates"].items())
     md = (f"# Identify, then tune: a robot outside the preset's box\n\nTrue robot: {TRUE_PLANT}, {TRUE_HW} "
