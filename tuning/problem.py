@@ -237,10 +237,11 @@ class Problem:
             raise TypeError("Problem(spec, setup) takes no further options: change the Setup instead")
         if jnp.dtype(setup.dtype) != jnp.dtype(self.dtype):
             raise ValueError(f"the setup's dtype {jnp.dtype(setup.dtype).name} differs from the spec's {spec.dtype}")
+        box = spec.robot_spread()
         if spec.objective != "nominal":  # the hardware the drawn robots need (ValueError naming a missing one)
             from twsbr_jax.montecarlo.experiment import with_hardware_spreads
 
-            setup = with_hardware_spreads(setup, spec.robot_spread())
+            setup = with_hardware_spreads(setup, box)
         se = spec.save_every
         steps = setup.config.steps - setup.config.steps % se
         if steps < 1:
@@ -269,7 +270,7 @@ class Problem:
             self.train_robots = Robots(jax.tree.map(lambda v: jnp.asarray(v)[None], self.plant))
             self.val_robots = self.train_robots
         else:
-            box, hw = spec.robot_spread(), data.hardware
+            hw = data.hardware
             self.train_robots = sample_robots(self.plant, box, spec.seed, np.arange(spec.samples - spec.corners),
                                               self.dtype, noise, sensors, hw)
             if spec.corners:

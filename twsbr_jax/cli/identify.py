@@ -26,9 +26,8 @@ def _period(hardware, dt: float) -> float:
 
 
 def run(args) -> int:
-    from twsbr_jax.identification.fields import parse_fit
+    from twsbr_jax.identification.fields import excitation_hint, parse_fit
     from twsbr_jax.identification.fit import check_hardware, identify
-    from twsbr_jax.identification.fields import excitation_hint
     from twsbr_jax.identification.log import LogError, check_units, read_log
     from twsbr_jax.model.params import Params
 

@@ -90,6 +90,7 @@ def _spec(args):
 
 def _study(args, exp) -> dict:
     """What identifies the study (a replay compares against a sweep only if these agree)."""
+    ident = cli_options.identified(args)
     return {
         "scenario": args.scenario,
         "preset": args.preset,
@@ -111,7 +112,7 @@ def _study(args, exp) -> dict:
         "seed": args.seed,
         "samples": args.samples,
         "uncertainty": exp.spec.to_dict(),
-        "identified": None if cli_options.identified(args) is None else cli_options.identified(args).to_dict(),
+        "identified": None if ident is None else ident.to_dict(),
     }
 
 

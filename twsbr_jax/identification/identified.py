@@ -55,11 +55,13 @@ class Identified(NamedTuple):
         """`hardware` (the run's Hardware) with the identified hardware fields; ValueError naming a
         field the run's hardware does not have (a motor constant without motors, a bias without
         sensors)."""
+        from twsbr_jax.model.hardware import MOTOR_FIELDS, SENSOR_FIELDS
+
         for name in self.hardware:
-            if name in ("gyro_bias_pitch", "gyro_bias_yaw") and not hardware.sensors:
+            if name in SENSOR_FIELDS and not hardware.sensors:
                 raise ValueError(f"--identified {self.path!r} holds {name}, but the run's hardware has no sensors "
                                  "(pass the hardware it was identified with, e.g. --hardware realistic)")
-            if FITTABLE[name].log and not hardware.motors:
+            if name in MOTOR_FIELDS and not hardware.motors:
                 raise ValueError(f"--identified {self.path!r} holds {name}, but the run's hardware has no DC motors "
                                  "(pass the hardware it was identified with, e.g. --hardware realistic)")
         return hardware.replace(**self.hardware) if self.hardware else hardware

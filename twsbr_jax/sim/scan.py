@@ -154,6 +154,7 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
     zero = jnp.zeros_like(u[0])
     act = u
     max_vd = hcarry.max_abs_voltage_demand  # None without motors
+    undelivered_sq = zero
     if hwc.motors:
         # Without sensors, computed here exactly as before sensors existed (the same program).
         wr, wl = rates if rates is not None else hwm.wheel_rates(nominal.wheel_radius, nominal.track / 2, meas.omega,
@@ -180,8 +181,6 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         per_step = [act] * S
 
     max_v, max_i, max_id = hcarry.max_abs_voltage, hcarry.max_abs_current, hcarry.max_abs_current_demand
-    if not hwc.motors:
-        undelivered_sq = zero
     xn = x
     n_min, ratio_sq = None, None
     for j in range(S):
@@ -190,15 +189,15 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
             volts = (hwm.applied_voltage(hw, cmd[0]), hwm.applied_voltage(hw, cmd[1]))
             accel = _motor_accel(consts, hw, disturbance, volts)
             wr, wl = hwm.wheel_rates(consts.r, consts.b, xn.omega, xn.v, xn.alpha_dot)
-            asked = jnp.maximum(jnp.abs(hwm.current_demand(hw, volts[0], wr)), jnp.abs(hwm.current_demand(hw, volts[1], wl)))
+            amps = (jnp.abs(hwm.current_demand(hw, volts[0], wr)), jnp.abs(hwm.current_demand(hw, volts[1], wl)))
+            asked = jnp.maximum(*amps)
             max_v = jnp.maximum(max_v, jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])))
             max_i = jnp.maximum(max_i, jnp.minimum(asked, hw.current_limit))  # |clip(i)| = min(|i|, limit)
             max_id = jnp.maximum(max_id, asked)
             # ... and each ampere the driver cuts is N Kt of wheel torque (averaged over the substeps).
             per_amp = hw.gear_ratio * hw.torque_constant
             undelivered_sq = undelivered_sq + sum(
-                (jnp.maximum(jnp.abs(hwm.current_demand(hw, v, w)) - hw.current_limit, 0.0) * per_amp) ** 2
-                for v, w in zip(volts, (wr, wl))) / S
+                (jnp.maximum(a - hw.current_limit, 0.0) * per_amp) ** 2 for a in amps) / S
         else:
             accel = _plant_accel(cfg, plant, disturbance, cmd, consts)
         tj, xj = t + j * dt, xn
