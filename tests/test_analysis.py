@@ -145,7 +145,11 @@ def _linear_prediction(lin, setup, steps):
     z[:8] = np.asarray(x0.to_vector(), float)
     if "estimator" in lin.loop_includes:
         r, b = setup.data.plant.wheel_radius, setup.data.plant.track / 2
-        est = est_mod.init(x0, sensors.wheel_angles(r, b, x0), hwm.wheel_rates(r, b, x0.omega, x0.v, x0.alpha_dot))
+        # The linear model's encoders count from the rest state (its operating point), the
+        # rollout's from x0: the estimator's memory of the last angles is x0's angles since rest.
+        right0, left0 = sensors.wheel_angles(r, b, x0)
+        est = est_mod.init(x0, hwm.wheel_rates(r, b, x0.omega, x0.v, x0.alpha_dot))._replace(
+            angle_right=right0, angle_left=left0)
         first = M.shape[0] - len(lin.controller_states)
         for i, name in enumerate(lin.controller_states):
             if name.startswith("estimator."):

@@ -40,6 +40,23 @@ def test_log_round_trips_and_refuses_bad_columns(tmp_path):
             from_arrays(bad)
 
 
+def test_encoder_counts_are_taken_from_the_logs_first_row():
+    # The replay's encoders count from its start; a logged counter that did not read zero at
+    # the first row (a robot powered on earlier) gives the same angles.
+    from twsbr_jax.identification.fit import measured_readings
+
+    cols = _columns()
+    base = measured_readings(from_arrays(cols), 1320.0)
+    shifted = measured_readings(from_arrays({**cols, "encoder_right": cols["encoder_right"] + 1000,
+                                             "encoder_left": cols["encoder_left"] - 7}), 1320.0)
+    np.testing.assert_array_equal(shifted, base)
+    # Half a count above each count's edge, counted from the first row.
+    np.testing.assert_allclose(base[0], (np.arange(6) + 0.5) * 2 * math.pi / 1320, rtol=1e-15)
+    # Negative control: the other channels are not shifted.
+    other = measured_readings(from_arrays({**cols, "gyro_pitch": cols["gyro_pitch"] + 1.0}), 1320.0)
+    np.testing.assert_allclose(other[2] - base[2], 1.0, rtol=1e-12)
+
+
 @pytest.mark.parametrize("bad", ["missing", "nan", "time"])
 def test_identify_refuses_a_bad_log_before_any_work(bad, tmp_path, capsys):
     cols = _columns()

@@ -23,7 +23,7 @@ from twsbr_jax.model.params import Params
 T = 0.005  # the paper robot's realistic control period [s]
 
 # One compiled program per sensor configuration (eager calls compile every primitive anew).
-_raw = jax.jit(sensors.raw_readings, static_argnums=(0, 5))
+_raw = jax.jit(sensors.raw_readings, static_argnums=(0, 6))
 
 
 def _hw(**changes):
@@ -46,7 +46,8 @@ def test_quantized_angles_are_multiples_of_the_count_angle(x64):
     rng = np.random.default_rng(0)
     x = State(*(jnp.asarray(rng.uniform(-3, 3, 1000)) for _ in range(8)))
     step = 2 * math.pi / 1320
-    right, left = sensors.encoder_angles(cfg, hw, r, b, x)
+    zero = (0.0, 0.0)
+    right, left = sensors.encoder_angles(cfg, hw, r, b, x, zero)
     exact_r, exact_l = sensors.wheel_angles(r, b, x)
     for q, exact in ((right, exact_r), (left, exact_l)):
         k = np.asarray(q) / step
@@ -57,7 +58,7 @@ def test_quantized_angles_are_multiples_of_the_count_angle(x64):
         assert np.all(d >= -1e-12) and np.all(d < step + 1e-12)
     # Negative control: without quantization (encoder_cpr none) the angles are not multiples.
     cfg0, hw0 = _hw(encoder_cpr=None)
-    right0, _ = sensors.encoder_angles(cfg0, hw0, r, b, x)
+    right0, _ = sensors.encoder_angles(cfg0, hw0, r, b, x, zero)
     k0 = np.asarray(right0) / step
     assert np.mean(np.abs(k0 - np.round(k0)) > 1e-3) > 0.9
     np.testing.assert_array_equal(right0, exact_r)
@@ -72,20 +73,56 @@ def test_straight_through_quantizer_passes_the_gradient(x64):
     np.testing.assert_array_equal(g0, 0.0)
 
 
+def test_odometry_starts_at_the_start_pose_on_a_robot_unlike_the_nominal(x64):
+    # The figure eight starts at heading pi/4. On a robot whose wheel radius and track are not
+    # the controller's (r0, b0), a heading read back from the wheels' absolute angles would be
+    # theta0 r b0 / (r0 b): 0.17 rad wrong at t = 0 for a wheel 18 % small. The encoders count
+    # from the start, and the estimator adds the pose it is told.
+    cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0)
+    p = Params.paper()
+    r0, b0 = p.wheel_radius, p.track / 2
+    r, b = 0.82 * r0, 1.1 * b0  # the robot's own
+    x0 = _rest()._replace(theta=jnp.asarray(math.pi / 4), s=jnp.asarray(0.3), X=jnp.asarray(0.2))
+    origin = sensors.encoder_origin(r, b, x0)
+    rd = sensors.read(cfg, hw, r, b, p.gravity, x0, origin, None, 0, T)
+    assert float(rd.angle_right) == 0.0 and float(rd.angle_left) == 0.0
+    _, seen = est.update(est.init(x0, (0.0, 0.0)), rd, hw, r0, b0, T, jnp.asarray(True), x0)
+    assert float(seen.state.theta) == pytest.approx(math.pi / 4, abs=1e-15)
+    assert float(seen.state.s) == pytest.approx(0.3, abs=1e-15)
+    # A quarter turn in place later the heading has moved by r b0 / (r0 b) of it (the odometry's
+    # own error, which no start offset removes), up to one count.
+    x1 = x0._replace(theta=x0.theta + 0.5)
+    rd1 = sensors.read(cfg, hw, r, b, p.gravity, x1, origin, None, 1, T)
+    _, seen1 = est.update(est.init(x0, (0.0, 0.0)), rd1, hw, r0, b0, T, jnp.asarray(False), x0)
+    count = 2 * math.pi / 1320
+    assert abs(float(seen1.state.theta) - (math.pi / 4 + 0.5 * r0 * b / (r * b0))) < r0 / b0 * count
+    # Negative control: counting from the state's origin (zero) reads the start heading scaled.
+    rd_abs = sensors.read(cfg, hw, r, b, p.gravity, x0, (0.0, 0.0), None, 0, T)
+    _, seen_abs = est.update(est.init(x0, (0.0, 0.0)), rd_abs, hw, r0, b0, T, jnp.asarray(True), _rest())
+    assert abs(float(seen_abs.state.theta) - math.pi / 4 * r0 * b / (r * b0)) < r0 / b0 * count
+    assert abs(float(seen_abs.state.theta) - math.pi / 4) > 0.1
+
+
 @pytest.mark.slow  # 1-3 s on the shared host (the fast tier is at its budget)
 def test_raw_readings_give_whole_counts_and_nan_without_an_encoder(x64):
     cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0)
     p = Params.paper()
     x = _rest(0.1)._replace(s=jnp.asarray(0.3), theta=jnp.asarray(0.2), alpha_dot=jnp.asarray(0.5))
-    raw = _raw(cfg, hw, p, x, 3, T)
+    x0 = _rest(0.0)._replace(s=jnp.asarray(0.1), theta=jnp.asarray(0.7))  # the run's start
+    raw = _raw(cfg, hw, p, x, x0, 3, T)
     phi_r, _ = sensors.wheel_angles(p.wheel_radius, p.track / 2, x)
-    assert float(raw.counts_right) == math.floor(float(phi_r) * 1320 / (2 * math.pi))
+    phi_r0, _ = sensors.wheel_angles(p.wheel_radius, p.track / 2, x0)
+    # The counter reads zero at the start: counts of the angle turned since x0.
+    assert float(raw.counts_right) == math.floor(float(phi_r - phi_r0) * 1320 / (2 * math.pi))
+    assert float(_raw(cfg, hw, p, x0, x0, 3, T).counts_right) == 0.0
+    # Negative control: counted from the state's origin instead, the reading differs.
+    assert float(raw.counts_right) != math.floor(float(phi_r) * 1320 / (2 * math.pi))
     # No noise: the gyro is rate plus bias, the accelerometer gravity in the body's axes.
     assert float(raw.gyro_pitch) == pytest.approx(0.5 + 0.005, abs=1e-15)
     assert float(raw.accel_x) == pytest.approx(-p.gravity * math.sin(0.1), abs=1e-12)
     assert float(raw.accel_z) == pytest.approx(p.gravity * math.cos(0.1), abs=1e-12)
     cfg0, hw0 = _hw(encoder_cpr=None)
-    assert math.isnan(float(_raw(cfg0, hw0, p, x, 3, T).counts_right))  # no counts exist
+    assert math.isnan(float(_raw(cfg0, hw0, p, x, x0, 3, T).counts_right))  # no counts exist
 
 
 # ----------------------------------------------------------------- IMU noise
@@ -101,7 +138,8 @@ def _read_steps(cfg, hw, p, x, steps):
 
 def _steps_program(cfg, hw, p, x, steps):
     key = sensors.noise_key(hw.sensor_seed)
-    return jax.vmap(lambda k: sensors.read(cfg, hw, p.wheel_radius, p.track / 2, p.gravity, x, key, k, T))(
+    origin = sensors.encoder_origin(p.wheel_radius, p.track / 2, x)
+    return jax.vmap(lambda k: sensors.read(cfg, hw, p.wheel_radius, p.track / 2, p.gravity, x, origin, key, k, T))(
         jnp.arange(steps))
 
 
@@ -132,7 +170,7 @@ def test_noise_is_a_function_of_seed_and_step_only(x64):
 
     @jax.jit  # one program for both batches and the disturbance's stream
     def gyro_and_disturbance(seeds):
-        gyro = jax.vmap(lambda s: sensors.raw_readings(cfg, hw._replace(sensor_seed=s), p, x, 7, T).gyro_pitch)(seeds)
+        gyro = jax.vmap(lambda s: sensors.raw_readings(cfg, hw._replace(sensor_seed=s), p, x, x, 7, T).gyro_pitch)(seeds)
         return gyro, d.measure(x, 7).alpha_dot
 
     seeds = jnp.arange(16, dtype=jnp.uint32)
@@ -162,12 +200,12 @@ def _filter_run(cfg, hw, alpha, steps, n_robots, seed0=0):
 
     def run(hw1, x1):
         key = sensors.noise_key(hw1.sensor_seed)
-        angles = sensors.encoder_angles(cfg, hw1, r, b, x1)
-        e0 = est.init(x1, angles, (x1.v * 0, x1.v * 0))
+        origin = sensors.encoder_origin(r, b, x1)
+        e0 = est.init(x1, (x1.v * 0, x1.v * 0))
 
         def step(e, k):
-            rd = sensors.read(cfg, hw1, r, b, p.gravity, x1, key, k, T)
-            e, seen = est.update(e, rd, hw1, r, b, T, k == 0)
+            rd = sensors.read(cfg, hw1, r, b, p.gravity, x1, origin, key, k, T)
+            e, seen = est.update(e, rd, hw1, r, b, T, k == 0, x1)
             return e, seen.state.alpha - x1.alpha
 
         return jax.lax.scan(step, e0, jnp.arange(steps))[1]

@@ -104,7 +104,8 @@ def linearize(setup: Setup) -> Linearization:
     z = jnp.zeros((), f64)
     ref = reference_sample(cfg, data.nominal, SetPoint(), z, (z, z, z))
     rest = State(*([z] * 8))
-    est0 = (est_mod.init(rest, sensors.encoder_angles(hwc, hw, r, b, rest), (z, z)) if with_sensors else ())
+    est0 = est_mod.init(rest, (z, z)) if with_sensors else ()
+    origin = sensors.encoder_origin(r, b, rest)
     side0 = (est0, ctrl.init(cparams, f64))
     leaves, treedef = jax.tree.flatten(side0)
     nc = len(leaves)
@@ -114,8 +115,8 @@ def linearize(setup: Setup) -> Linearization:
         est, cstate = jax.tree.unflatten(treedef, [cv[i] for i in range(nc)])
         x = State(*yv)
         if with_sensors:  # as the rollout's control step: sensors -> estimator -> controller
-            rd = sensors.read(hwc, hw, r, b, plant.gravity, x, None, 0, T)
-            est, estimate = est_mod.update(est, rd, hw_nom, r0, b0, T, jnp.asarray(False))
+            rd = sensors.read(hwc, hw, r, b, plant.gravity, x, origin, None, 0, T)
+            est, estimate = est_mod.update(est, rd, hw_nom, r0, b0, T, jnp.asarray(False), rest)
             seen, rates = estimate.state, estimate.wheel_rates
         else:
             seen = x

@@ -14,9 +14,11 @@ its nominal wheel radius r0 and half track b0, and the estimator parameters of
 - wheel rates: the encoder angles differenced over T, through a first-order low-pass of cut-off
   f_c, w_k = beta w_{k-1} + (1 - beta) (phi_k - phi_{k-1}) / T, beta = exp(-2 pi f_c T)
   (f_c = inf: beta = 0, the raw differences). The motors' back-EMF compensation uses them.
-- odometry: theta = r0 / (2 b0) (phi_R - phi_L), s = r0 / 2 (phi_R + phi_L) + r0 alpha (the
-  axle's distance), X, Y by dead reckoning: each step's ds along the mean of the step's two
-  headings. omega and alpha_dot: the gyro's yaw and pitch rates; v = r0 ((w_R + w_L) / 2 + g_k).
+- odometry: the encoders count from the start (model.sensors), so the start pose x0 is added:
+  theta = theta0 + r0 / (2 b0) (phi_R - phi_L), s = s0 + r0 / 2 (phi_R + phi_L) + r0 (alpha -
+  alpha0) (the axle's distance), X, Y by dead reckoning: each step's ds along the mean of the
+  step's two headings. (Reading a start heading back from absolute wheel angles would scale it
+  by the robot's true r b0 / (r0 b), a heading error at t = 0 on any robot not the nominal one.) omega and alpha_dot: the gyro's yaw and pitch rates; v = r0 ((w_R + w_L) / 2 + g_k).
 
 The estimator starts from the run's initial state x0 (pose, wheel rates: the controller is told
 where and how fast the robot starts), its tilt from the first accelerometer sample.
@@ -58,15 +60,18 @@ class Estimate(NamedTuple):
     wheel_rates: tuple
 
 
-def init(x0: State, angles: tuple, rates: tuple) -> EstimatorState:
-    """The estimator before step 0: x0's pose, its encoder angles `angles` and wheel rates
-    `rates` (the first accelerometer sample replaces the tilt)."""
-    return EstimatorState(x0.alpha, angles[0], angles[1], rates[0], rates[1], x0.X, x0.Y, x0.s, x0.theta)
+def init(x0: State, rates: tuple) -> EstimatorState:
+    """The estimator before step 0: x0's pose, the encoders at zero (they count from the start)
+    and wheel rates `rates` (the first accelerometer sample replaces the tilt)."""
+    zero = jnp.zeros_like(x0.s)
+    return EstimatorState(x0.alpha, zero, zero, rates[0], rates[1], x0.X, x0.Y, x0.s, x0.theta)
 
 
-def update(est: EstimatorState, rd: SensorReadings, hw_nom: HardwareData, r0, b0, period: float, first):
+def update(est: EstimatorState, rd: SensorReadings, hw_nom: HardwareData, r0, b0, period: float, first,
+           x0: State):
     """(new EstimatorState, Estimate) after the readings `rd` of one control step; `first`:
-    whether this is step 0 (a bool scalar)."""
+    whether this is step 0 (a bool scalar); x0: the run's start state, whose pose the odometry
+    adds to the encoders' counts since the start (an argument, not memory: it never changes)."""
     T = period
     a = jnp.where(first, 0.0, hw_nom.tilt_filter_tau / (hw_nom.tilt_filter_tau + T))
     tilt_acc = jnp.arctan2(-rd.accel_x, rd.accel_z)
@@ -77,8 +82,8 @@ def update(est: EstimatorState, rd: SensorReadings, hw_nom: HardwareData, r0, b0
     rate_r = jnp.where(first, est.rate_right, beta * est.rate_right + (1 - beta) * (rd.angle_right - est.angle_right) / T)
     rate_l = jnp.where(first, est.rate_left, beta * est.rate_left + (1 - beta) * (rd.angle_left - est.angle_left) / T)
 
-    theta = r0 / (2 * b0) * (rd.angle_right - rd.angle_left)
-    s = r0 / 2 * (rd.angle_right + rd.angle_left) + r0 * tilt
+    theta = x0.theta + r0 / (2 * b0) * (rd.angle_right - rd.angle_left)
+    s = x0.s + r0 / 2 * (rd.angle_right + rd.angle_left) + r0 * (tilt - x0.alpha)
     heading = (theta + est.theta) / 2
     ds = s - est.s
     X, Y = est.X + ds * jnp.cos(heading), est.Y + ds * jnp.sin(heading)

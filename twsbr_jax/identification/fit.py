@@ -154,9 +154,10 @@ def check_hardware(setup: Setup) -> None:
 def measured_readings(log: SensorLog, cpr: float) -> np.ndarray:
     """The log's readings (READINGS x rows) in the prediction's units: encoder counts as the
     middle of their count's interval [rad] (floor quantization: the angle lies in [c, c + 1)
-    counts), the rest as logged."""
+    counts), counted from the log's first row (the replay's encoders count from its start; a
+    counter that did not read zero there is shifted), the rest as logged."""
     out = np.stack([log.columns[c] for c in READINGS])
-    out[:2] = (out[:2] + 0.5) * (2 * math.pi / cpr)
+    out[:2] = (out[:2] - out[:2, :1] + 0.5) * (2 * math.pi / cpr)
     return out
 
 
@@ -183,9 +184,12 @@ def _readings_of(cfg, data):
     # Readings of step k come from the state at t_k: x0, then the records' states but the last.
     x = State(*(jnp.concatenate([jnp.reshape(a0, (1,)), a[:-1]]) for a0, a in zip(data.x0, rec.state)))
     plant, hw = data.plant, data.hardware
-    right, left = sensors.wheel_angles(plant.wheel_radius, plant.track / 2, x)
+    r, b = plant.wheel_radius, plant.track / 2
+    # The encoders count from the start (model.sensors): the angles since x0's.
+    right, left = sensors.wheel_angles(r, b, x)
+    right0, left0 = sensors.encoder_origin(r, b, State(*(jnp.asarray(v) for v in data.x0)))
     g = plant.gravity
-    pred = jnp.stack([right, left, x.alpha_dot + hw.gyro_bias_pitch, x.omega + hw.gyro_bias_yaw,
+    pred = jnp.stack([right - right0, left - left0, x.alpha_dot + hw.gyro_bias_pitch, x.omega + hw.gyro_bias_yaw,
                       -g * jnp.sin(x.alpha), g * jnp.cos(x.alpha)])
     return pred, jnp.stack(rec.command[:2]), final.status
 

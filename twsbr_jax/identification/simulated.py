@@ -27,8 +27,8 @@ def check_loggable(setup: Setup) -> None:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _readings(hwc, control_period, hw, plant, x, k):
-    return jax.vmap(lambda xi, ki: sensors.raw_readings(hwc, hw, plant, xi, ki, control_period))(x, k)
+def _readings(hwc, control_period, hw, plant, x, x0, k):
+    return jax.vmap(lambda xi, ki: sensors.raw_readings(hwc, hw, plant, xi, x0, ki, control_period))(x, k)
 
 
 def log_readings(setup: Setup, trajectory: dict) -> dict:
@@ -39,7 +39,8 @@ def log_readings(setup: Setup, trajectory: dict) -> dict:
     st = jnp.asarray(trajectory["state"][: cfg.steps], setup.dtype)
     x = State(*(st[:, i] for i in range(8)))
     k = jnp.arange(cfg.steps, dtype=jnp.int32)
-    rd = _readings(cfg.hardware, cfg.control_period, setup.data.hardware, setup.data.plant, x, k)
+    x0 = State(*(jnp.asarray(v, setup.dtype) for v in setup.data.x0))
+    rd = _readings(cfg.hardware, cfg.control_period, setup.data.hardware, setup.data.plant, x, x0, k)
     return {name: np.asarray(v, np.float64) for name, v in rd._asdict().items()}
 
 

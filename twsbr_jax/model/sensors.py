@@ -2,8 +2,9 @@
 
 Conventions (docs/hardware.md, "Sensors and the estimator"):
 - encoders: the wheel angles relative to the body, phi_R = (s + b theta) / r - alpha and
-  phi_L = (s - b theta) / r - alpha (the integrals of `hardware.wheel_rates`; zero at the state's
-  origin, so the odometry needs no start offset), quantized DOWN (floor) to whole counts of
+  phi_L = (s - b theta) / r - alpha (the integrals of `hardware.wheel_rates`), counted from the
+  run's start (an incremental counter reads zero at power-on: the reading is phi(x) - phi(x0);
+  the estimator adds the start pose it is told), quantized DOWN (floor) to whole counts of
   2 pi / encoder_cpr. The quantizer is straight-through: its value is the count's angle, its
   derivative 1 (floor's is 0 almost everywhere, which would cut the tuner's gradients through
   the encoders).
@@ -66,6 +67,11 @@ def wheel_angles(r, b, x):
     return (x.s + b * x.theta) / r - x.alpha, (x.s - b * x.theta) / r - x.alpha
 
 
+def encoder_origin(r, b, x0):
+    """The wheels' angles at the run's start state x0: where the encoders' counters read zero."""
+    return wheel_angles(r, b, x0)
+
+
 def counts(angle, cpr):
     """Whole encoder counts of `angle` [rad] (floor: the counter's value between two edges)."""
     return jnp.floor(angle * (cpr / (2 * math.pi)))
@@ -77,9 +83,11 @@ def quantize(angle, cpr):
     return angle + jax.lax.stop_gradient(q - angle)
 
 
-def encoder_angles(hwc: HardwareConfig, hw: HardwareData, r, b, x):
-    """The encoders' (right, left) angles [rad] at state x (quantized when `hwc.encoders`)."""
+def encoder_angles(hwc: HardwareConfig, hw: HardwareData, r, b, x, origin):
+    """The encoders' (right, left) angles [rad] at state x, counted from `origin` (the wheel
+    angles at the start, `encoder_origin`; quantized when `hwc.encoders`)."""
     right, left = wheel_angles(r, b, x)
+    right, left = right - origin[0], left - origin[1]
     if hwc.encoders:
         right, left = quantize(right, hw.encoder_cpr), quantize(left, hw.encoder_cpr)
     return right, left
@@ -90,12 +98,13 @@ def noise_key(sensor_seed):
     return jax.random.fold_in(jax.random.key(jnp.asarray(sensor_seed, jnp.uint32)), _SENSOR_STREAM)
 
 
-def read(hwc: HardwareConfig, hw: HardwareData, r, b, gravity, x, key, step, control_period: float) -> SensorReadings:
+def read(hwc: HardwareConfig, hw: HardwareData, r, b, gravity, x, origin, key, step,
+         control_period: float) -> SensorReadings:
     """The sensors at state x in control step `step`: hw is the plant's hardware (its biases,
-    noise densities, encoder), r and b its wheel radius and half track [m], gravity [m/s^2], key
-    its `noise_key`."""
+    noise densities, encoder), r and b its wheel radius and half track [m], gravity [m/s^2],
+    origin its `encoder_origin`, key its `noise_key`."""
     dtype = jnp.result_type(x[0])
-    right, left = encoder_angles(hwc, hw, r, b, x)
+    right, left = encoder_angles(hwc, hw, r, b, x, origin)
     gp, gy = x.alpha_dot + hw.gyro_bias_pitch, x.omega + hw.gyro_bias_yaw
     ax, az = -gravity * jnp.sin(x.alpha), gravity * jnp.cos(x.alpha)
     if hwc.sensor_noise:
@@ -107,17 +116,20 @@ def read(hwc: HardwareConfig, hw: HardwareData, r, b, gravity, x, key, step, con
     return SensorReadings(right, left, gp, gy, ax, az)
 
 
-def raw_readings(hwc: HardwareConfig, hw: HardwareData, plant, x, step, control_period: float) -> RawReadings:
+def raw_readings(hwc: HardwareConfig, hw: HardwareData, plant, x, x0, step, control_period: float) -> RawReadings:
     """The raw readings (encoder counts, gyro, accelerometer) of robot `hw` (its sensor_seed
-    gives the noise) with plant `plant` (a `Params`) at state x in control step `step`: exactly
-    what the rollout's estimator receives at that step (for system identification).
+    gives the noise) with plant `plant` (a `Params`) at state x in control step `step` of a run
+    that started at x0: exactly what the rollout's estimator receives at that step (for system
+    identification).
 
     hwc: the run's `HardwareConfig` (`Setup.config.hardware`); control_period [s]."""
     key = noise_key(hw.sensor_seed)
-    rd = read(hwc, hw, plant.wheel_radius, plant.track / 2, plant.gravity, x, key, step, control_period)
+    r, b = plant.wheel_radius, plant.track / 2
+    origin = encoder_origin(r, b, x0)
+    rd = read(hwc, hw, r, b, plant.gravity, x, origin, key, step, control_period)
     if hwc.encoders:
-        right, left = wheel_angles(plant.wheel_radius, plant.track / 2, x)
-        cr, cl = counts(right, hw.encoder_cpr), counts(left, hw.encoder_cpr)
+        right, left = wheel_angles(r, b, x)
+        cr, cl = counts(right - origin[0], hw.encoder_cpr), counts(left - origin[1], hw.encoder_cpr)
     else:
         cr = cl = jnp.full_like(rd.gyro_pitch, jnp.nan)
     return RawReadings(cr, cl, rd.gyro_pitch, rd.gyro_yaw, rd.accel_x, rd.accel_z)

@@ -293,6 +293,9 @@ def rollout(cfg: RolloutConfig, data: SetupData):
     cparams = _per_robot_copy(cparams, per_robot)
     # The robot's sensor-noise key, once per robot (a loop invariant).
     noise_key = sensors.noise_key(hw.sensor_seed) if hwc.sensor_noise else None
+    # Where the encoders' counters read zero: the start state's wheel angles (a loop invariant).
+    encoder_origin = (sensors.encoder_origin(consts.r, consts.b, State(*(jnp.asarray(v, dtype) for v in x0)))
+                      if hwc.sensors else None)
 
     def control_step(carry: Carry, row: RefRow):
         x, k = carry.x, carry.k
@@ -302,9 +305,9 @@ def rollout(cfg: RolloutConfig, data: SetupData):
         seen, est_state = x, None
         if hwc.sensors:
             # The sensors read the true state; the controller sees only the estimate.
-            rd = sensors.read(hwc, hw, consts.r, consts.b, plant.gravity, x, noise_key, k, tc)
+            rd = sensors.read(hwc, hw, consts.r, consts.b, plant.gravity, x, encoder_origin, noise_key, k, tc)
             est_state, estimate = est_mod.update(carry.hw.estimator, rd, hw_nom, nominal.wheel_radius,
-                                                 nominal.track / 2, tc, k == 0)
+                                                 nominal.track / 2, tc, k == 0, x0)
             seen = State(*(materialize(v) for v in estimate.state))
         meas = disturbance.measure(seen, k) if cfg.sensor_noise else seen
         out = ctrl.step(cparams, meas, ref, carry.controller, tc)
@@ -424,7 +427,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             history=tuple((zero_g,) * hwc.delay_slots for _ in range(3)) if hwc.delay_slots else (),
             max_abs_voltage=zero_g if hwc.motors else None,
             max_abs_current=zero_g if hwc.motors else None,
-            estimator=_estimator_start(hwc, hw, consts, x0) if hwc.sensors else None,
+            estimator=_estimator_start(consts, x0) if hwc.sensors else None,
             max_abs_voltage_demand=zero_g if hwc.motors else None,
             max_abs_current_demand=zero_g if hwc.motors else None,
         ),
@@ -453,11 +456,10 @@ def rollout(cfg: RolloutConfig, data: SetupData):
     return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
 
 
-def _estimator_start(hwc, hw, consts, x0: State):
-    """The estimator before step 0: x0's pose, encoder angles and wheel rates (control.estimator)."""
-    angles = sensors.encoder_angles(hwc, hw, consts.r, consts.b, x0)
+def _estimator_start(consts, x0: State):
+    """The estimator before step 0: x0's pose and wheel rates, encoders at zero (control.estimator)."""
     rates = hwm.wheel_rates(consts.r, consts.b, x0.omega, x0.v, x0.alpha_dot)
-    return est_mod.init(x0, angles, rates)
+    return est_mod.init(x0, rates)
 
 
 def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int):
