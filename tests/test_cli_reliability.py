@@ -94,10 +94,45 @@ def test_one_rule_for_the_uncertainty_spread(tmp_path, capsys):
         UncertaintySpec.default(1.0)
     f = tmp_path / "u.toml"
     f.write_text('[params.body_mass]\ndist = "normal"\nrel = 1.5\n')
-    status, err, _ = _run(["montecarlo", "--scenario", "setpoint", "--uncertainty-file", str(f), "--samples", "8",
-                           "--out", str(tmp_path / "o")], capsys)
-    assert status == 2 and "rel=1.5" in err[0], err
+    for command in ("montecarlo", "worstcase", "tune"):  # one front door for the box
+        status, err, compiles = _run([command, "--scenario", "setpoint", "--uncertainty-file", str(f),
+                                      "--out", str(tmp_path / "o")], capsys)
+        assert status == 2 and len(err) == 1 and "rel=1.5" in err[0] and compiles == 0, (command, err)
+    g = tmp_path / "start.toml"
+    g.write_text("[initial]\nalpha = 0.05\n")  # the tuner draws robots, not starts
+    status, err, compiles = _run(["tune", "--scenario", "setpoint", "--objective", "cvar", "--uncertainty-file", str(g),
+                                  "--out", str(tmp_path / "o")], capsys)
+    assert status == 2 and len(err) == 1 and "[initial]" in err[0] and compiles == 0, err
     assert fraction("0.99") == 0.99 and UncertaintySpec.default(0.99).param_fields  # just below the rule
+
+
+def test_tune_draws_its_robots_from_the_uncertainty_file(tmp_path):
+    """tune --uncertainty-file: the training and held-out robots come from the file's box (here
+    the wheel radius at +-2 %, the rest at the default +-20 %)."""
+    import argparse
+
+    import numpy as np
+
+    from tuning.problem import Problem, ProblemSpec
+    from twsbr_jax.cli.options import uncertainty_spec
+    from twsbr_jax.sim.setup import make_setup
+
+    f = tmp_path / "measured.toml"
+    f.write_text("uncertainty = 0.2\n[params]\nwheel_radius = 0.02\n")
+    args = argparse.Namespace(uncertainty=0.2, uncertainty_file=str(f), identified=None, preset="paper")
+    setup = make_setup(duration=0.1, switching="tanh")
+
+    def drawn(spread):
+        pb = Problem(ProblemSpec(scenario="setpoint", objective="cvar", samples=32, val_samples=32, corners=12,
+                                 duration=0.1, dtype="float32", spread=spread), setup)
+        return [np.concatenate([np.asarray(getattr(rb.plant, name)) / float(getattr(setup.data.plant, name)) - 1
+                                for rb in (pb.train_robots, pb.val_robots)]) for name in ("wheel_radius", "body_mass")]
+
+    radius, mass = drawn(uncertainty_spec(args))
+    assert np.max(np.abs(radius)) <= 0.02 * (1 + 1e-5) and np.max(np.abs(mass)) > 0.15
+    # Negative control: the default box draws the wheel radius at +-20 %.
+    radius0, _ = drawn(None)
+    assert np.max(np.abs(radius0)) > 0.15
 
 
 # --- malformed files: one line naming the file, never a traceback (case 8) ---------------------

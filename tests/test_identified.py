@@ -151,7 +151,7 @@ def test_tuning_robots_draw_the_identified_hardware(tmp_path):
     # Negative control: the default box draws no hardware.
     assert Problem(ProblemSpec(scenario="setpoint", objective="cvar", samples=8, val_samples=4, duration=0.1,
                                dtype="float32"), setup).train_robots.hardware is None
-    with pytest.raises(ValueError, match="disturbance or initial-state"):
+    with pytest.raises(ValueError, match=r"\[disturbance\] or \[initial\]"):
         ProblemSpec(objective="cvar", spread=UncertaintySpec(initial=(("alpha", Spread(abs=0.1)),)))
     with pytest.raises(ValueError, match="no motors"):
         Problem(ProblemSpec(scenario="setpoint", objective="cvar", samples=8, val_samples=4, duration=0.1,

@@ -14,8 +14,9 @@ import shlex
 import sys
 import time
 
-from twsbr_jax.cli.options import (UserError, add_common, add_identified, build_setup, check_save_every, fraction,
-                                   identified, positive_float, positive_int, prepare_out, run_steps, setup_options)
+from twsbr_jax.cli.options import (UserError, add_common, add_identified, add_uncertainty, build_setup,
+                                   check_save_every, fraction, identified, positive_float, positive_int, prepare_out,
+                                   run_steps, setup_options, uncertainty_spec)
 
 
 def _level(text: str) -> float:
@@ -43,7 +44,8 @@ def add_arguments(p) -> None:
                         "(Plackett-Burman design and mirror); the held-out robots stay random. Default for mean "
                         "and cvar: min(12, samples) (without corners a robust tuner overfits its random draws)")
     p.add_argument("--val-samples", type=positive_int, default=128, help="held-out validation robots (mean, cvar)")
-    p.add_argument("--uncertainty", type=fraction, default=0.2, help="+-FRAC uniform on masses, inertias, lengths, friction")
+    add_uncertainty(p, "finer box for the mean / cvar robots, as for montecarlo (its [params] and [hardware] "
+                       "sections; no [disturbance] or [initial])")
     add_identified(p)
     p.add_argument("--cvar-level", type=_level, default=0.9, help="CVaR level: mean of the worst (1 - level) fraction")
     p.add_argument("--iterations", type=positive_int, default=50)
@@ -119,13 +121,14 @@ def run(args) -> int:
     if ident is not None:
         for line in ident.describe():
             print(line)
+    spread = uncertainty_spec(args)  # a bad file or a clash with --identified: one line, before any work
     if args.corners is None:
         args.corners = 0 if args.objective == "nominal" else min(12, args.samples)
     try:
         spec = ProblemSpec(
             scenario=args.scenario, preset=args.preset, objective=args.objective, samples=args.samples,
             val_samples=args.val_samples, corners=args.corners, uncertainty=args.uncertainty, seed=args.seed,
-            spread=None if ident is None else ident.uncertainty(args.uncertainty),
+            spread=spread,
             cvar_level=args.cvar_level, duration=scen.duration, dt=args.dt,
             save_every=args.save_every, mode=args.mode, switching=args.switching,
             lean_feedforward=not args.no_lean_feedforward, dtype=args.dtype,
@@ -144,7 +147,8 @@ def run(args) -> int:
         args.method = default_method(args.objective)
     print(f"tuning {len(z0)} gains ({', '.join(problem.gmap.names)}) with {args.method} on "
           f"{args.scenario}, objective {args.objective}"
-          + (f" over {problem.n_train} robots (+-{args.uncertainty:.0%}{' and the identified box' if ident else ''}, "
+          + (f" over {problem.n_train} robots (+-{args.uncertainty:.0%}{' and the identified box' if ident else ''}"
+             f"{' and the box of ' + args.uncertainty_file if args.uncertainty_file else ''}, "
              f"{args.val_samples} held out)"
              if args.objective != "nominal" else "") + f"; switching {args.switching}, dt {args.dt} s")
     t0 = time.perf_counter()
@@ -205,6 +209,7 @@ def run(args) -> int:
         "dtype": args.dtype,
         "samples": args.samples if args.objective != "nominal" else 1,
         "uncertainty": args.uncertainty,
+        "uncertainty_spec": None if spread is None else spread.to_dict(),
         "identified": None if ident is None else ident.to_dict(),
         "corners": args.corners if args.objective != "nominal" else 0,
         "seed": args.seed,

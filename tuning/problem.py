@@ -162,8 +162,8 @@ class ProblemSpec:
             if self.spread.disturbance_ranges or self.spread.disturbance_base or self.spread.initial:
                 # The tuner's robots are plants and hardware: a disturbance or start drawn per robot
                 # would be dropped without a word.
-                raise ValueError("spread: the tuner draws plant and hardware fields only; this spec also draws "
-                                 "disturbance or initial-state fields")
+                raise ValueError("the uncertainty box has [disturbance] or [initial] fields: the tuner draws "
+                                 "plant ([params]) and [hardware] fields only")
 
     def robot_spread(self):
         """The `UncertaintySpec` the robust objectives' robots are drawn from."""

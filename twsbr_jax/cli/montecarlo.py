@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from twsbr_jax.cli import options as cli_options
-from twsbr_jax.cli.options import UserError, add_common, build_setup, fraction, positive_int, prepare_out
+from twsbr_jax.cli.options import UserError, add_common, build_setup, positive_int, prepare_out
 
 
 def _non_negative_int(text: str) -> int:
@@ -49,11 +49,7 @@ def _sample_id(text: str) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common(p)
     p.add_argument("--samples", type=positive_int, default=1000, help="number of sampled robots (ids 0..N-1)")
-    p.add_argument("--uncertainty", type=fraction, default=0.2,
-                   help="relative half-width of the uniform spread on masses, inertias, lengths and friction "
-                        "(0.2 = +-20 %%)")
-    p.add_argument("--uncertainty-file", default=None, metavar="F.toml",
-                   help="finer spec: per-field spreads, disturbance and initial-state randomization")
+    cli_options.add_uncertainty(p, "finer spec: per-field spreads, disturbance and initial-state randomization")
     cli_options.add_identified(p)
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--chunk", type=positive_int, default=None,
@@ -76,16 +72,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _spec(args):
-    from twsbr_jax.montecarlo.uncertainty import UncertaintySpec, load_spec
+    from twsbr_jax.montecarlo.uncertainty import UncertaintySpec
 
-    ident = cli_options.identified(args)
-    if args.uncertainty_file:
-        if ident is not None:
-            raise UserError("--identified and --uncertainty-file both set the uncertainty box: give one of them")
-        return load_spec(args.uncertainty_file, args.uncertainty)
-    if ident is not None:
-        return ident.uncertainty(args.uncertainty)
-    return UncertaintySpec.default(args.uncertainty)
+    return cli_options.uncertainty_spec(args) or UncertaintySpec.default(args.uncertainty)
 
 
 def _study(args, exp) -> dict:

@@ -127,6 +127,31 @@ def add_hardware(p: argparse.ArgumentParser) -> None:
                    help="change one hardware field, e.g. delay=0.004, control_rate=200, motors=true")
 
 
+def add_uncertainty(p: argparse.ArgumentParser, file_help: str) -> None:
+    """--uncertainty and --uncertainty-file (montecarlo, worstcase, tune; docs/montecarlo.md)."""
+    p.add_argument("--uncertainty", type=fraction, default=0.2,
+                   help="relative half-width of the uniform spread on masses, inertias, lengths and friction "
+                        "(0.2 = +-20 %%)")
+    p.add_argument("--uncertainty-file", default=None, metavar="F.toml", help=file_help)
+
+
+def uncertainty_spec(args):
+    """The box of --uncertainty-file or --identified (read before any work), or None for the
+    default +-`--uncertainty` box; UserError naming a bad file or both given."""
+    from twsbr_jax.montecarlo.uncertainty import load_spec
+
+    ident = identified(args)
+    path = getattr(args, "uncertainty_file", None)
+    if path:
+        if ident is not None:
+            raise UserError("--identified and --uncertainty-file both set the uncertainty box: give one of them")
+        try:
+            return load_spec(path, args.uncertainty)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    return None if ident is None else ident.uncertainty(args.uncertainty)
+
+
 def add_identified(p: argparse.ArgumentParser) -> None:
     """--identified (tune, montecarlo; docs/identification.md, "From identification to tuning")."""
     p.add_argument("--identified", default=None, metavar="identified.json",

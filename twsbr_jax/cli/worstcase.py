@@ -41,11 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from twsbr_jax.montecarlo.worstcase import METRICS
 
     cli.add_common(p)
-    p.add_argument("--uncertainty", type=cli.fraction, default=0.2,
-                   help="relative half-width of the uniform spread on masses, inertias, lengths and friction "
-                        "(0.2 = +-20 %%), as for montecarlo")
-    p.add_argument("--uncertainty-file", default=None, metavar="F.toml",
-                   help="finer spec (its [params] and [hardware] sections are searched)")
+    cli.add_uncertainty(p, "finer spec, as for montecarlo (its [params] and [hardware] sections are searched)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the pilot Monte Carlo samples")
     p.add_argument("--metric", default="max_position_error_after_settle_m", choices=list(METRICS),
                    help="what makes a robot bad (falls: ascend max |tilt| until a robot falls)")
