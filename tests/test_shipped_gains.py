@@ -28,7 +28,8 @@ def _study(gains, tmp_path, samples=64):
 def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tmp_path):
     tuned = _study("tuned", tmp_path)
     assert np.all(tuned["status"] == 0), np.bincount(tuned["status"])
-    # Negative control: the same 64 robots are hard enough that the default gains lose most of
-    # them (19 % of 1 024 stay up in the benchmark), so the check above can fail.
-    default = _study("default", tmp_path)
-    assert np.mean(default["status"] == 0) < 0.5
+    # Negative control: the same 64 robots are hard enough that the gains tuned for the ideal
+    # nominal robot lose most of them (none of 1 024 stay up in the benchmark; the default gains
+    # keep 98 %), so the check above can fail.
+    nominal = _study("tuned-nominal", tmp_path)
+    assert np.mean(nominal["status"] == 0) < 0.5
