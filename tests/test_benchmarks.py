@@ -202,3 +202,22 @@ def test_hardware_cost_measures_the_realistic_profile_against_the_ideal(x64):
     assert g["ratio_growth"] == pytest.approx(g["realistic"]["ratio"] / g["ideal"]["ratio"])
     for v in (g["ideal"], g["realistic"]):
         assert v["ratio"] > 0 and v["forward_s"] > 0 and v["value_and_grad_s"] > 0 and v["grad_compile_s"] > 0
+
+
+def test_gain_frontier_ends_are_the_shipped_sets_and_bad_steps_are_refused(capsys):
+    from twsbr_jax.benchmarks.gain_frontier import interpolated, main
+    from twsbr_jax.cli.options import SHIPPED_GAINS
+
+    for t, name in ((0.0, "tuned"), (1.0, "tuned-nominal")):
+        shipped = json.loads(SHIPPED_GAINS[name].read_text())
+        g = interpolated(t)
+        for k in ("lam", "c", "kp", "ki", "kr", "phi"):
+            np.testing.assert_allclose(g[k], shipped[k], rtol=1e-12)
+    # Negative control: the middle is neither end (the ends differ in every tuned entry).
+    mid, end = interpolated(0.5), json.loads(SHIPPED_GAINS["tuned"].read_text())
+    assert not np.allclose(mid["kp"][:2], end["kp"][:2], rtol=1e-3)
+    for bad in ("0,2", "a"):
+        with pytest.raises(SystemExit) as e:
+            main(["--steps", bad])
+        assert e.value.code == 2
+    assert "--steps" in capsys.readouterr().err
