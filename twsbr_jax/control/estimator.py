@@ -18,7 +18,8 @@ its nominal wheel radius r0 and half track b0, and the estimator parameters of
   theta = theta0 + r0 / (2 b0) (phi_R - phi_L), s = s0 + r0 / 2 (phi_R + phi_L) + r0 (alpha -
   alpha0) (the axle's distance), X, Y by dead reckoning: each step's ds along the mean of the
   step's two headings. (Reading a start heading back from absolute wheel angles would scale it
-  by the robot's true r b0 / (r0 b), a heading error at t = 0 on any robot not the nominal one.) omega and alpha_dot: the gyro's yaw and pitch rates; v = r0 ((w_R + w_L) / 2 + g_k).
+  by the robot's true r b0 / (r0 b), a heading error at t = 0 on any robot not the nominal one.)
+  omega and alpha_dot: the gyro's yaw and pitch rates; v = r0 ((w_R + w_L) / 2 + g_k).
 
 The estimator starts from the run's initial state x0 (pose, wheel rates: the controller is told
 where and how fast the robot starts), its tilt from the first accelerometer sample.

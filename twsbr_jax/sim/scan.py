@@ -306,6 +306,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
         if hwc.sensors:
             # The sensors read the true state; the controller sees only the estimate.
             rd = sensors.read(hwc, hw, consts.r, consts.b, plant.gravity, x, encoder_origin, noise_key, k, tc)
+            # x0: the start state as the carry starts from it (cast and batched below, before the scan).
             est_state, estimate = est_mod.update(carry.hw.estimator, rd, hw_nom, nominal.wheel_radius,
                                                  nominal.track / 2, tc, k == 0, x0)
             seen = State(*(materialize(v) for v in estimate.state))
