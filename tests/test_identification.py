@@ -189,8 +189,13 @@ def test_straight_line_log_cannot_identify_the_yaw_inertia(tmp_path):
     res = identify(setup, log, parse_fit("body_mass,body_inertia_yaw", motors=True))
     assert not res.identifiable["body_inertia_yaw"]
     assert any(w.startswith("body_inertia_yaw") and "not identifiable" in w for w in res.warnings)
+    # The structured reason --identified reads (the straight line leaves the yaw inertia at the
+    # edge of its range or with a standard error too large, depending on the noise).
+    assert res.reasons["body_inertia_yaw"] in ("at_edge", "standard_error_too_large", "uninformed")
+    assert res.to_json()["reasons"] == res.reasons
     # Negative control: the same fit's body_mass is informed by the same log.
     assert res.identifiable["body_mass"] and res.std_errors["body_mass"] is not None
+    assert "body_mass" not in res.reasons
 
 
 def test_a_log_in_other_units_is_refused(tmp_path, capsys):

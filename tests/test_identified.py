@@ -21,7 +21,9 @@ def _identified(path, **changes):
            "identifiable": {"body_mass": False, "com_height": False, "body_inertia_yaw": False, "wheel_mass": False},
            "warnings": ["body_inertia_yaw: not identifiable: the fit ran to 0.5 kg m^2, 10x from its start",
                         "wheel_mass: not identifiable: standard error 0.3 kg (above 50% relative)",
-                        "body_mass and com_height: not identifiable separately: correlation -0.9990"]}
+                        "body_mass and com_height: not identifiable separately: correlation -0.9990"],
+           "reasons": {"body_inertia_yaw": "at_edge", "wheel_mass": "standard_error_too_large",
+                       "body_mass": "correlated", "com_height": "correlated"}}
     rec.update(changes)
     path.write_text(json.dumps(rec))
     return path
@@ -46,6 +48,7 @@ def test_identified_file_becomes_nominal_model_and_box(tmp_path):
     ({"estimates": {"body_mass": None, "com_height": 0.3, "body_inertia_yaw": 0.5, "wheel_mass": 0.4}},
      "estimate of body_mass"),
     ({"fields": ["body_mas"]}, "'body_mas'"),
+    ({"reasons": {"body_mass": "too_wet"}}, "'too_wet'"),
     ("not json", "not JSON"),
     ({"std_errors": None, "fields": None}, None),
 ])
@@ -66,9 +69,26 @@ def test_bad_identified_file_is_refused_before_any_work(bad, needle, tmp_path, c
         assert compiles == 0 and not (out / "summary.json").exists() and not (out / "gains.json").exists()
 
 
+def test_identified_reasons_decide_not_the_warning_text(tmp_path):
+    # The structured reasons decide which fields --identified uses; the warnings are for people.
+    path = _identified(tmp_path / "a.json", warnings=["body_mass: not identifiable: the fit ran to 3 kg"],
+                       reasons={"com_height": "at_edge"})
+    ident = load_identified(path, "paper")
+    assert "body_mass" in ident.plant and "com_height" in ident.kept  # the text says otherwise, the reasons win
+    # Negative control: with the reason, body_mass is kept too.
+    ident2 = load_identified(_identified(tmp_path / "b.json", reasons={"body_mass": "at_edge"}), "paper")
+    assert "body_mass" in ident2.kept and "body_mass" not in ident2.plant
+    # A file from before the reasons existed: one line saying what to do.
+    rec = json.loads((tmp_path / "a.json").read_text())
+    del rec["reasons"]
+    (tmp_path / "old.json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match="earlier twsbr identify; run identify again"):
+        load_identified(tmp_path / "old.json", "paper")
+
+
 def test_identified_hardware_needs_that_hardware(tmp_path, capsys):
     path = _identified(tmp_path / "identified.json", fields=["gyro_bias_pitch"], estimates={"gyro_bias_pitch": 0.008},
-                       std_errors={"gyro_bias_pitch": 5e-4}, warnings=[])
+                       std_errors={"gyro_bias_pitch": 5e-4}, warnings=[], reasons={})
     status, err, compiles = _run(["montecarlo", "--scenario", "setpoint", "--duration", "0.5", "--samples", "4",
                                   "--identified", str(path), "--no-plots", "--out", str(tmp_path / "mc")], capsys)
     assert status == 2 and "no sensors" in err[0] and compiles == 0, err
@@ -137,7 +157,7 @@ def test_tuning_robots_draw_the_identified_hardware(tmp_path):
     bias, se = 0.008, 3e-4
     ident = load_identified(_identified(tmp_path / "id.json", fields=["gyro_bias_pitch"],
                                         estimates={"gyro_bias_pitch": bias}, std_errors={"gyro_bias_pitch": se},
-                                        warnings=[]), "paper")
+                                        warnings=[], reasons={}), "paper")
     hw = ident.apply_hardware(hwm.realistic("paper"))
     setup = make_setup(duration=0.1, hardware=hw, switching="tanh")
     spec = ProblemSpec(scenario="setpoint", objective="cvar", samples=8, val_samples=4, duration=0.1,

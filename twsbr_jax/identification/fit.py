@@ -39,6 +39,15 @@ from twsbr_jax.sim.status import OK, STATUS_NAMES
 MAX_CORRELATION = 0.99
 
 
+# Why a field is not identifiable (Identification.reasons, identified.json "reasons"):
+REASONS = {
+    "uninformed": "the predicted readings do not depend on it in this log (no standard error)",
+    "standard_error_too_large": "its standard error is above the limit for its units",
+    "at_edge": "the fit ran to the edge of its range",
+    "correlated": "correlated with another field beyond the limit: the log fixes a combination only",
+}
+
+
 class Identification(NamedTuple):
     """The fit's result (all numbers in the fields' units; see docs/identification.md).
 
@@ -71,6 +80,9 @@ class Identification(NamedTuple):
     predicted_torque: np.ndarray
     at_edge: tuple = ()  # the fields the fit ran to the edge of their range (each also a warning)
     noise_std: Any = None  # (8,) each channel's sensor noise std in its unit (0 for the torques): units_misfit
+    # field -> why it is not identifiable (REASONS), for each field a warning names: what
+    # `--identified` reads (the warnings are for people, their wording may change).
+    reasons: Any = None
 
     def units_misfit(self) -> str | None:
         """Why the log's units cannot be this robot's, or None. Two signs, both named:
@@ -112,7 +124,7 @@ class Identification(NamedTuple):
 
     def to_json(self) -> dict:
         keep = ("estimates", "start", "std_errors", "relative_std_errors", "std_errors_gauss_newton", "warnings",
-                "identifiable", "residuals", "iterations",
+                "identifiable", "reasons", "residuals", "iterations",
                 "evaluations", "seconds", "compile_seconds", "converged")
         out = {k: getattr(self, k) for k in keep}
         out["fields"] = [f.name for f in self.fields]
@@ -340,12 +352,13 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
 
     values = [math.exp(zi) if f.log else float(zi) for f, zi in zip(fields, z)]
     se_z, corr, se_gn, lag = _covariance(J, r, log.rows, p)
-    std_errors, rel, warnings = {}, {}, []
+    std_errors, rel, warnings, reasons = {}, {}, [], {}
     for i, (f, v) in enumerate(zip(fields, values)):
         s = se_z[i]
         if not np.isfinite(s):
             std_errors[f.name] = rel[f.name] = None
             warnings.append(f"{f.name}: not identifiable: the predicted readings do not depend on it in this log")
+            reasons[f.name] = "uninformed"
             continue
         std_errors[f.name] = v * s if f.log else s
         rel[f.name] = s if f.log else (s / abs(v) if v != 0 else None)
@@ -353,6 +366,7 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
             limit = f"{HUGE_RELATIVE:.0%} relative" if f.log else f"{f.scale:g} {f.unit}"
             warnings.append(f"{f.name}: not identifiable: standard error {std_errors[f.name]:.3g} {f.unit} "
                             f"(above {limit})")
+            reasons[f.name] = "standard_error_too_large"
     at_edge = []
     for i, (f, zi, v) in enumerate(zip(fields, z, values)):
         # The fit ran to the edge of the range its units allow (10x from the start, or a bias's
@@ -365,14 +379,17 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
             warnings.append(f"{f.name}: not identifiable: the fit ran to {v:.6g} {f.unit}, {edge}: the log does not "
                             "determine it (or its units do not fit this robot)")
             at_edge.append(f.name)
+            if reasons.get(f.name) != "uninformed":
+                reasons[f.name] = "at_edge"  # it outranks a large standard error: the number itself is unusable
     for i in range(p):
         for j in range(i + 1, p):
             c = corr[i][j]
             if c is not None and abs(c) > MAX_CORRELATION:
                 warnings.append(f"{fields[i].name} and {fields[j].name}: not identifiable separately: correlation "
                                 f"{c:+.4f} (|c| > {MAX_CORRELATION}); the log fixes a combination of them only")
-    named = {n for w in warnings for n in w.split(":")[0].split(" and ")}  # the fields each warning names
-    identifiable = {f.name: f.name not in named for f in fields}
+                reasons.setdefault(fields[i].name, "correlated")
+                reasons.setdefault(fields[j].name, "correlated")
+    identifiable = {f.name: f.name not in reasons for f in fields}
     gauss_newton = {f.name: (None if not np.isfinite(s) else (v * s if f.log else float(s)))
                     for f, v, s in zip(fields, values, se_gn)}
     residuals = _residual_stats(r_start, r, n, p, rows=log.rows)
@@ -380,7 +397,7 @@ def identify(setup: Setup, log: SensorLog, fields: tuple[FitField, ...], max_ite
     residuals["weights"] = {c: float(w) for c, w in zip(CHANNELS, sigmas[-1])}
     return Identification(fields, dict(zip([f.name for f in fields], values)), start, std_errors, rel, gauss_newton,
                           corr, warnings, identifiable, residuals, iterations, evaluations, seconds, compile_s, converged, pred,
-                          measured, torque, tuple(at_edge), np.concatenate([noise, [0.0, 0.0]]))
+                          measured, torque, tuple(at_edge), np.concatenate([noise, [0.0, 0.0]]), reasons)
 
 
 def _covariance(J: np.ndarray, r: np.ndarray, rows: int, p: int):

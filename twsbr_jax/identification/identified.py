@@ -89,9 +89,11 @@ class Identified(NamedTuple):
 
 
 def load_identified(path, preset: str) -> Identified:
-    """Read an `identified.json` written by `twsbr identify` for the preset `preset` (a field's own
-    warnings, those starting with its name, decide whether it was determined); ValueError
-    in one line naming the file and what is wrong with it."""
+    """Read an `identified.json` written by `twsbr identify` for the preset `preset` (its
+    `reasons`, field -> why it is not identifiable, decide whether a field was determined);
+    ValueError in one line naming the file and what is wrong with it."""
+    from twsbr_jax.identification.fit import REASONS
+
     from twsbr_jax.io import read_text
 
     where = f"--identified {str(path)!r}"
@@ -103,6 +105,13 @@ def load_identified(path, preset: str) -> Identified:
     missing = [k for k in need if not isinstance(rec, dict) or k not in rec]
     if missing:
         raise ValueError(f"{where} has no {missing[0]!r}: it is not an identified.json written by twsbr identify")
+    if "reasons" not in rec:
+        raise ValueError(f"{where} has no 'reasons': it was written by an earlier twsbr identify; run identify again")
+    reasons = rec["reasons"]
+    bad = [(k, v) for k, v in (reasons.items() if isinstance(reasons, dict) else [("reasons", reasons)])
+           if v not in REASONS]
+    if bad:
+        raise ValueError(f"{where}: reason {bad[0][1]!r} for {bad[0][0]!r} is not one of {sorted(REASONS)}")
     if rec["preset"] != preset:
         raise ValueError(f"{where} identifies the {rec['preset']!r} preset, but the run's --preset is {preset!r}")
     plant, hardware, widths, kept = {}, {}, {}, {}
@@ -113,16 +122,17 @@ def load_identified(path, preset: str) -> Identified:
         v, s = rec["estimates"].get(name), rec["std_errors"].get(name)
         if not (isinstance(v, (int, float)) and math.isfinite(v)):
             raise ValueError(f"{where}: estimate of {name} is {v!r}, not a finite number")
-        own = [w for w in rec["warnings"] if w.startswith(f"{name}:")]  # not the pairwise correlation ones
-        if s is None or not (isinstance(s, (int, float)) and math.isfinite(s) and s >= 0):
+        reason = reasons.get(name)
+        if s is None or not (isinstance(s, (int, float)) and math.isfinite(s) and s >= 0) or reason == "uninformed":
             kept[name] = "no standard error: the log does not inform it"
             continue
-        if any("ran to" in w for w in own):
+        if reason == "at_edge":
             kept[name] = "the fit ran to the edge of its range"
             continue
-        if any("standard error" in w for w in own):
+        if reason == "standard_error_too_large":
             kept[name] = "its standard error is too large to use"
             continue
+        # "correlated" fields are used: the box of their marginal intervals holds the combination.
         w = STD_MULTIPLE * s
         if f.log:
             w = min(w, MAX_RELATIVE * v)
