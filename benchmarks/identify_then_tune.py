@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     factor = rows[1]["p95_mm"] / rows[2]["p95_mm"]
     rec = {"true_plant": TRUE_PLANT, "true_hardware": TRUE_HW, "fit": a.fit, "objective": a.objective,
            "iterations": a.iterations, "duration_s": a.duration, "eval_samples": a.eval_samples,
-           "identified": {k: ident[k] for k in ("estimates", "std_errors", "identifiable", "warnings")},
+           "identified": {k: ident[k] for k in ("estimates", "std_errors", "identifiable", "reasons", "warnings")},
            "verification": dict(zip(("default", "tuned_on_preset", "tuned_on_identified"), rows)),
            "p95_factor_preset_over_identified": factor, "wall_s": times}
     out = Path(a.out)
