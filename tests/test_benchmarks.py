@@ -221,3 +221,13 @@ def test_gain_frontier_ends_are_the_shipped_sets_and_bad_steps_are_refused(capsy
             main(["--steps", bad])
         assert e.value.code == 2
     assert "--steps" in capsys.readouterr().err
+
+
+def test_two_robot_tuning_refuses_bad_options_before_any_work(capsys):
+    from twsbr_jax.benchmarks.two_robot_tuning import main
+
+    for bad in (["--iterations", "0"], ["--lr", "-1"], ["--weight", "-0.5"]):
+        with pytest.raises(SystemExit) as e:
+            main(bad)
+        assert e.value.code == 2
+        assert bad[1] in capsys.readouterr().err
