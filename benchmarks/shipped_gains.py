@@ -48,7 +48,7 @@ def _quantile_or_failed(err: np.ndarray, ok: np.ndarray, q: float):
 def study(gains: str, profile: str, samples: int, work: Path) -> dict:
     from twsbr_jax.cli.main import main
 
-    out = work / f"{profile}_{gains}"
+    out = work / f"{profile}_{gains.replace('/', '_')}"  # a gains file's path: one directory, not a tree
     args = ["montecarlo", "--scenario", "figure8", "--uncertainty", "0.2", "--samples", str(samples),
             "--seed", str(SEED), "--gains", gains, *PROFILES[profile], "--bands", "0", "--grad-samples", "0",
             "--no-plots", "--no-progress", "--out", str(out)]
@@ -63,7 +63,7 @@ def study(gains: str, profile: str, samples: int, work: Path) -> dict:
     def largest(key):
         return float(np.max(s[key])) if key in s.files else None
 
-    nom_out = work / f"{profile}_{gains}_nominal"
+    nom_out = out.with_name(out.name + "_nominal")
     nom_args = ["simulate", "--scenario", "figure8", "--gains", gains, *PROFILES[profile], "--no-plots",
                 "--out", str(nom_out)]
     if main(nom_args) != 0:
