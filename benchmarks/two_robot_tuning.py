@@ -48,6 +48,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import optax
 
+    from tuning.loss import cvar_exact
     from tuning.problem import Problem, ProblemSpec
     from twsbr_jax.benchmarks.shipped_gains import study
     from twsbr_jax.cli.options import SHIPPED_GAINS
@@ -64,7 +65,8 @@ def main(argv=None) -> int:
     def evaluate(z):
         ev_r, ev_i = robust.evaluate(z), ideal.evaluate(z)
         return {"held_out_success": float(np.mean(ev_r.status == 0)),
-                "held_out_cvar": float(robust.validate(jnp.asarray(z, robust.dtype))),
+                # val_value's exact CVaR, from the same rollout of the held-out robots
+                "held_out_cvar": float(cvar_exact(jnp.asarray(ev_r.losses), robust.spec.cvar_level)),
                 "ideal_nominal_error_m": float(ev_i.max_error_after_settle[0]) if ev_i.status[0] == 0 else None}
 
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(a.lr))

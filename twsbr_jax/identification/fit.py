@@ -198,10 +198,10 @@ def _readings_of(cfg, data):
     plant, hw = data.plant, data.hardware
     r, b = plant.wheel_radius, plant.track / 2
     # The encoders count from the start (model.sensors): the angles since x0's.
-    right, left = sensors.wheel_angles(r, b, x)
-    right0, left0 = sensors.encoder_origin(r, b, State(*(jnp.asarray(v) for v in data.x0)))
+    origin = sensors.encoder_origin(r, b, State(*(jnp.asarray(v) for v in data.x0)))
+    right, left = sensors.angles_since_start(r, b, x, origin)
     g = plant.gravity
-    pred = jnp.stack([right - right0, left - left0, x.alpha_dot + hw.gyro_bias_pitch, x.omega + hw.gyro_bias_yaw,
+    pred = jnp.stack([right, left, x.alpha_dot + hw.gyro_bias_pitch, x.omega + hw.gyro_bias_yaw,
                       -g * jnp.sin(x.alpha), g * jnp.cos(x.alpha)])
     return pred, jnp.stack(rec.command[:2]), final.status
 

@@ -93,7 +93,6 @@ def load_identified(path, preset: str) -> Identified:
     `reasons`, field -> why it is not identifiable, decide whether a field was determined);
     ValueError in one line naming the file and what is wrong with it."""
     from twsbr_jax.identification.fit import REASONS
-
     from twsbr_jax.io import read_text
 
     where = f"--identified {str(path)!r}"

@@ -72,6 +72,13 @@ def encoder_origin(r, b, x0):
     return wheel_angles(r, b, x0)
 
 
+def angles_since_start(r, b, x, origin):
+    """(right, left) wheel angles [rad] at state x turned since `origin` (`encoder_origin`):
+    what the encoders count, before quantization."""
+    right, left = wheel_angles(r, b, x)
+    return right - origin[0], left - origin[1]
+
+
 def counts(angle, cpr):
     """Whole encoder counts of `angle` [rad] (floor: the counter's value between two edges)."""
     return jnp.floor(angle * (cpr / (2 * math.pi)))
@@ -86,8 +93,7 @@ def quantize(angle, cpr):
 def encoder_angles(hwc: HardwareConfig, hw: HardwareData, r, b, x, origin):
     """The encoders' (right, left) angles [rad] at state x, counted from `origin` (the wheel
     angles at the start, `encoder_origin`; quantized when `hwc.encoders`)."""
-    right, left = wheel_angles(r, b, x)
-    right, left = right - origin[0], left - origin[1]
+    right, left = angles_since_start(r, b, x, origin)
     if hwc.encoders:
         right, left = quantize(right, hw.encoder_cpr), quantize(left, hw.encoder_cpr)
     return right, left
@@ -128,8 +134,8 @@ def raw_readings(hwc: HardwareConfig, hw: HardwareData, plant, x, x0, step, cont
     origin = encoder_origin(r, b, x0)
     rd = read(hwc, hw, r, b, plant.gravity, x, origin, key, step, control_period)
     if hwc.encoders:
-        right, left = wheel_angles(r, b, x)
-        cr, cl = counts(right - origin[0], hw.encoder_cpr), counts(left - origin[1], hw.encoder_cpr)
+        right, left = angles_since_start(r, b, x, origin)
+        cr, cl = counts(right, hw.encoder_cpr), counts(left, hw.encoder_cpr)
     else:
         cr = cl = jnp.full_like(rd.gyro_pitch, jnp.nan)
     return RawReadings(cr, cl, rd.gyro_pitch, rd.gyro_yaw, rd.accel_x, rd.accel_z)
