@@ -5,7 +5,8 @@
 Headline figures (docs/performance.md keys), each {"value", "batch", "horizon_steps", "dtype",
 "device", ...}:
 - jax_steps_per_second: forward robot-steps per second, float32, 4096 robots, figure eight,
-  full simulator, all host devices (one per core), chunks of 512 robots per device;
+  full simulator, all host devices (one per core), blocks of 256 robots per device
+  (`montecarlo.programs.ROBOT_BLOCK`, as the Monte Carlo sweep runs them);
   jax_f64_steps_per_second: the same in float64.
 - native_f32_steps_per_second / native_f64_steps_per_second: the same work in hand-vectorized C
   (twsbr_jax.benchmarks.native_sim), threads over chunks; {"value": None, "skipped": reason}
@@ -36,10 +37,11 @@ from . import native_sim as nat
 from . import numba_sim as ns
 from . import timing as tm
 from . import workload as wl
+from twsbr_jax.montecarlo.programs import ROBOT_BLOCK
 
 HEADLINE_BATCH = 4096
 HEADLINE_STEPS = 2000
-CHUNK = 512
+CHUNK = ROBOT_BLOCK  # robots per block on each device, as the Monte Carlo sweep runs them
 
 
 def cpu_info() -> dict:

@@ -19,6 +19,7 @@ from jax.sharding import Mesh, PartitionSpec as P
 
 import twsbr_jax as tw
 from twsbr_jax.model import hardware as hwm
+from twsbr_jax.montecarlo.programs import ROBOT_BLOCK, map_robots
 from twsbr_jax.scenarios.disturbances import NAMED
 from twsbr_jax.sim.scan import rollout
 from twsbr_jax.sim.setup import RolloutConfig, SetupData, cast_floats, initial_state
@@ -70,17 +71,18 @@ def device_count() -> int:
     return len(jax.devices())
 
 
-def chunk_for(batch: int, n_dev: int, chunk: int) -> tuple[int, int]:
-    """(per-device chunk, padded batch): the batch padded to n_dev * chunk multiples."""
+def chunk_for(batch: int, n_dev: int, chunk: int = ROBOT_BLOCK) -> tuple[int, int]:
+    """(per-device block, padded batch): the batch padded to n_dev * block multiples."""
     per_dev = -(-batch // n_dev)
     c = min(chunk, per_dev)
     per_dev = -(-per_dev // c) * c
     return c, per_dev * n_dev
 
 
-def jax_forward(work: Work, dtype, n_dev: int | None = None, chunk: int = 512):
+def jax_forward(work: Work, dtype, n_dev: int | None = None, chunk: int = ROBOT_BLOCK):
     """(fn, args): fn(plants) -> (max position error, status) per robot, jitted; the batch
-    split over `n_dev` host devices (shard_map) and, on each, into chunks (lax.map of vmap)."""
+    split over `n_dev` host devices (shard_map) and, on each, into blocks of `chunk` robots
+    (`montecarlo.programs.map_robots`, as the Monte Carlo sweep runs them)."""
     n_dev = device_count() if n_dev is None else n_dev
     cfg, data = work.cfg, work.data(dtype)
     batch = work.plants.body_mass.shape[0]
@@ -91,10 +93,7 @@ def jax_forward(work: Work, dtype, n_dev: int | None = None, chunk: int = 512):
         return final.metrics.max_position_error, final.status
 
     def local(pls):
-        n = pls.body_mass.shape[0]
-        pls = jax.tree.map(lambda a: a.reshape(n // c, c), pls)
-        out = jax.lax.map(jax.vmap(one), pls)
-        return jax.tree.map(lambda a: a.reshape(-1), out)
+        return map_robots(one, pls, block=c)
 
     if n_dev > 1:
         mesh = Mesh(np.array(jax.devices()[:n_dev]), ("d",))

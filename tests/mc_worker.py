@@ -21,6 +21,8 @@ ap.add_argument("--num-processes", type=int, default=1)
 ap.add_argument("--process-id", type=int, default=0)
 ap.add_argument("--hardware", action="store_true", help="the realistic-hardware experiment of test_hardware.py")
 ap.add_argument("--xla-flags", default="", help="XLA flags of this process, before the project's (which they override)")
+ap.add_argument("--robot-block", type=int, default=None, help="override programs.ROBOT_BLOCK (a negative control)")
+ap.add_argument("--min-local", type=int, default=None, help="override programs.MIN_LOCAL_BATCH (a negative control)")
 args = ap.parse_args()
 
 # Before jax is imported: the device count of this process (the parent's flags are inherited
@@ -36,6 +38,12 @@ configure(devices=args.devices)
 import numpy as np  # noqa: E402
 
 from twsbr_jax import montecarlo as mc  # noqa: E402
+from twsbr_jax.montecarlo import programs  # noqa: E402
+
+if args.robot_block is not None:
+    programs.ROBOT_BLOCK = args.robot_block
+if args.min_local is not None:
+    programs.MIN_LOCAL_BATCH = args.min_local
 
 if args.coordinator:
     mc.init_distributed(args.coordinator, args.num_processes, args.process_id)

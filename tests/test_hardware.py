@@ -312,6 +312,12 @@ def test_realistic_profiles_exist_for_every_preset_and_balance_briefly():
 
 
 # ------------------------------------------------------------------- Monte Carlo
+# Samples of the chunk-size tests: more than two blocks' worth per device at the biggest chunk, so
+# that chunk 1024 runs each device's robots as a loop over blocks (programs.ROBOT_BLOCK) while
+# chunk 32 runs 16 robots per device in one vector-wide batch.
+HW_SAMPLES = 544
+
+
 @pytest.fixture(scope="module")
 def hw_sweeps():
     import sys
@@ -323,24 +329,28 @@ def hw_sweeps():
     from tests_mc_setup import hardware_experiment
 
     exp = hardware_experiment(0.5)
-    return exp, {c: mc.run_sweep(exp, 32, 5, chunk=c, progress=False) for c in (8, 32)}
+    return exp, {c: mc.run_sweep(exp, HW_SAMPLES, 5, chunk=c, progress=False) for c in (32, 1024)}
 
 
 @pytest.mark.slow
 def test_hardware_draws_are_bit_identical_across_chunk_sizes(hw_sweeps):
+    from twsbr_jax.montecarlo import programs
+
     exp, runs = hw_sweeps
-    a, b = runs[8].samples, runs[32].samples
-    assert runs[8].chunk < runs[32].chunk and set(a) == set(b)
+    a, b = runs[32].samples, runs[1024].samples
+    n_dev = runs[32].n_devices
+    assert runs[32].chunk // n_dev <= programs.ROBOT_BLOCK < runs[1024].chunk // n_dev and set(a) == set(b)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     # Non-vacuous: the hardware really differs per robot, and so do the motor metrics; the
     # sensors are on, with a gyro bias drawn per robot (and a noise stream per robot).
-    assert np.unique(a["hardware_delay"]).size == 32 and np.unique(a["hardware_resistance"]).size == 32
+    assert np.unique(a["hardware_delay"]).size == HW_SAMPLES and np.unique(a["hardware_resistance"]).size == HW_SAMPLES
     hc = exp.cfg.hardware
     assert hc.sensors and hc.encoders and hc.sensor_noise
-    assert np.unique(a["hardware_gyro_bias_pitch"]).size == 32 and np.unique(a["hardware_gyro_noise_density"]).size == 32
+    assert np.unique(a["hardware_gyro_bias_pitch"]).size == HW_SAMPLES
+    assert np.unique(a["hardware_gyro_noise_density"]).size == HW_SAMPLES
     assert np.all(a["hardware_delay"] >= 0) and np.all(a["hardware_delay"] <= 0.005 + 0.004 + 1e-6)
-    assert np.unique(a["max_abs_voltage_V"]).size > 16
+    assert np.unique(a["max_abs_voltage_V"]).size > HW_SAMPLES // 2
     # The delay line holds the longest draw: 5 ms + 4 ms at 200 Hz is under 2 periods: 2 slots.
     assert exp.cfg.hardware.delay_slots == 2
 
@@ -353,53 +363,48 @@ def _cpu_has_fma() -> bool:
     return platform.machine().lower() in ("x86_64", "amd64") and info.exists() and " fma" in info.read_text()
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not _cpu_has_fma(), reason="needs an x86-64 CPU with FMA (the negative control turns it back on)")
-def test_negative_control_with_fma_the_chunk_size_changes_last_bits(hw_sweeps, tmp_path):
-    """Why `twsbr_jax.configure` caps XLA:CPU at AVX: the same two sweeps as above, chunks of 8
-    and of 32, in processes where XLA may contract products and sums into FMAs
-    (`--xla_cpu_max_isa=AVX2`), no longer agree bit for bit (measured: 1 to 4 samples per metric
-    in the last float32 bit)."""
+def _worker(tmp_path, name, *extra):
     import subprocess
     import sys
     from pathlib import Path
 
-    here = Path(__file__).parent
-    outs = {}
-    for chunk in (8, 32):
-        out = tmp_path / f"c{chunk}.npz"
-        p = subprocess.run([sys.executable, str(here / "mc_worker.py"), "--devices", "2", "--samples", "32",
-                            "--chunk", str(chunk), "--seed", "5", "--duration", "0.5", "--hardware",
-                            "--xla-flags=--xla_cpu_max_isa=AVX2", "--out", str(out)],
-                           capture_output=True, text=True, timeout=600)
-        assert p.returncode == 0, p.stdout + p.stderr
-        outs[chunk] = np.load(out)
+    out = tmp_path / f"{name}.npz"
+    p = subprocess.run([sys.executable, str(Path(__file__).parent / "mc_worker.py"), "--seed", "5", "--duration", "0.5",
+                        "--hardware", "--out", str(out), *map(str, extra)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return np.load(out)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _cpu_has_fma(), reason="needs an x86-64 CPU with FMA (the bits then depend on the code's shape)")
+def test_negative_control_without_whole_vectors_and_blocks_the_batch_changes_last_bits(hw_sweeps, tmp_path):
+    """Why the montecarlo programs run whole vectors and fixed blocks (programs.py): with XLA:CPU's
+    fused multiply-adds on, (1) 8 robots per device (half an AVX-512 vector) and (2) 2048 robots
+    per device in one block (the rollout loop then past XLA's one-function threshold) give other
+    last float32 bits than the same samples in the chunks above (measured: up to 3430 of 4096
+    samples differ in a metric). Without FMAs (`--xla_cpu_max_isa=AVX`) no batch shape changed a
+    bit (measured before the blocks existed: docs/montecarlo.md, "Reproducibility")."""
     _, runs = hw_sweeps
-    keys = [k for k in runs[32].samples if np.issubdtype(runs[32].samples[k].dtype, np.floating)]
-    differ = [k for k in keys if not np.array_equal(outs[8][k], outs[32][k], equal_nan=True)]
-    assert differ, "with FMA the chunk sizes agreed: the cap is not what makes them agree"
+    ref = runs[32].samples
+    keys = [k for k in ref if np.issubdtype(ref[k].dtype, np.floating)]
+
+    def differ(out):
+        return [k for k in keys if not np.array_equal(out[k][:len(ref[k])], ref[k][:len(out[k])], equal_nan=True)]
+
+    half_vector = _worker(tmp_path, "half", "--devices", 2, "--samples", 32, "--chunk", 16, "--min-local", 8)
+    assert differ(half_vector), "8 robots per device agreed: whole vectors are not what makes them agree"
+    one_block = _worker(tmp_path, "block", "--devices", 1, "--samples", 2048, "--chunk", 2048, "--robot-block", 4096)
+    assert differ(one_block), "2048 robots in one block agreed: the blocks are not what makes them agree"
 
 
 @pytest.mark.slow
 def test_hardware_draws_are_bit_identical_with_1_and_2_devices(hw_sweeps, tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    here = Path(__file__).parent
     _, runs = hw_sweeps
-    outs = {}
-    for devices in (1, 2):
-        out = tmp_path / f"d{devices}.npz"
-        p = subprocess.run([sys.executable, str(here / "mc_worker.py"), "--devices", str(devices), "--samples", "32",
-                            "--chunk", "32", "--seed", "5", "--duration", "0.5", "--hardware", "--out", str(out)],
-                           capture_output=True, text=True, timeout=600)
-        assert p.returncode == 0, p.stdout + p.stderr
-        outs[devices] = np.load(out)
+    outs = {d: _worker(tmp_path, f"d{d}", "--devices", d, "--samples", 32, "--chunk", 32) for d in (1, 2)}
     assert int(outs[1]["n_devices"]) == 1 and int(outs[2]["n_devices"]) == 2
     for k in runs[32].samples:
         np.testing.assert_array_equal(outs[1][k], outs[2][k], err_msg=k)
-        np.testing.assert_array_equal(outs[1][k], runs[32].samples[k], err_msg=k)
+        np.testing.assert_array_equal(outs[1][k], runs[32].samples[k][:32], err_msg=k)
 
 
 def test_hardware_section_of_the_uncertainty_file_and_its_bad_keys():

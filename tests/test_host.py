@@ -40,19 +40,24 @@ def test_configure_follows_cpu_affinity_and_the_users_flags():
     assert r.returncode != 0 and "must run before jax is imported" in r.stderr
 
 
-def test_fma_is_off_on_x86_unless_the_user_asks_for_it(monkeypatch):
-    """configure's ISA cap (twsbr_jax.host: FMA contraction made results depend on the batch
-    shape) is added on x86-64 only, and a user's own --xla_cpu_max_isa wins."""
+def test_512_bit_vectors_on_avx512_cpus_unless_the_user_sets_the_width(monkeypatch):
+    """configure asks XLA:CPU for 512-bit vectors on an x86-64 CPU with AVX-512 only, and a
+    user's own --xla_cpu_prefer_vector_width wins. No ISA cap: FMAs stay on (the montecarlo
+    programs' fixed blocks keep the bits independent of the batch: test_hardware.py)."""
     import platform
 
     from twsbr_jax import host
 
-    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
-    assert "--xla_cpu_max_isa=AVX" in host.xla_flags("").split()
-    mine = host.xla_flags("--xla_cpu_max_isa=AVX2").split()
-    assert "--xla_cpu_max_isa=AVX2" in mine and "--xla_cpu_max_isa=AVX" not in mine
+    monkeypatch.setattr(host, "has_avx512", lambda: True)
+    assert "--xla_cpu_prefer_vector_width=512" in host.xla_flags("").split()
+    assert "xla_cpu_max_isa" not in host.xla_flags("")
+    mine = host.xla_flags("--xla_cpu_prefer_vector_width=256").split()
+    assert "--xla_cpu_prefer_vector_width=256" in mine and "--xla_cpu_prefer_vector_width=512" not in mine
+    monkeypatch.setattr(host, "has_avx512", lambda: False)
+    assert "xla_cpu_prefer_vector_width" not in host.xla_flags("")  # negative control: no AVX-512
+    monkeypatch.undo()
     monkeypatch.setattr(platform, "machine", lambda: "aarch64")
-    assert "xla_cpu_max_isa" not in host.xla_flags("")  # negative control: other architectures
+    assert not host.has_avx512()  # other architectures never
 
 
 @pytest.mark.slow

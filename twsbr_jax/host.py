@@ -19,16 +19,17 @@ What it sets (only where the user has not set the same flag in XLA_FLAGS):
   every rollout loop of up to some 500 robots per device is compiled that way (same results up to
   rounding; measured 1.7x faster forward at 256 robots, 4 to 8x faster one-robot forward,
   Jacobian and gradient for tuning). The option only exists on the CPU backend.
-- `--xla_cpu_max_isa=AVX` on x86-64: no fused multiply-add in XLA:CPU's code. XLA lets LLVM
-  contract a product and a sum into one FMA (one rounding instead of two) wherever the two end
-  up next to each other, and where they do depends on the batch's shape: LLVM unrolls and
-  forwards values differently for 4 robots than for 16. Measured: with the realistic profile's
-  sensors, a Monte Carlo of 32 robots in chunks of 8 and of 32 differed in the last float32
-  bit of 1 to 4 samples per metric; with FMA off they are bit-identical (and the sample's
-  result no longer depends on the chunk, the device count or the batch it runs in). It costs
-  some 4 to 11 % of the forward pass on this project's 2-core x86 host (docs/performance.md,
-  "No fused multiply-add"). Put `--xla_cpu_max_isa=AVX2` in XLA_FLAGS to trade that reproducibility for
-  the speed. Not set on other architectures (the flag names x86 instruction sets).
+- `--xla_cpu_prefer_vector_width=512` on an x86-64 CPU with AVX-512 (`avx512f` in
+  /proc/cpuinfo): XLA:CPU's LLVM then vectorizes the batch axis 16 float32 lanes wide instead of
+  8. Measured with `python -m benchmarks.bench_spread` beside the same work in hand-vectorized C
+  (docs/performance.md, "Vector width and fused multiply-adds"): JAX / C 0.59 against 0.44 at
+  the default 256-bit width and 0.32-0.37 with FMAs off.
+  FMAs are on (XLA lets LLVM contract a product and a sum into one fused multiply-add), and where
+  LLVM contracts them depends on the shape of the loop around them. A sample's result stays
+  independent of the chunk, the device count and the batch because every robot is computed by
+  the same compiled code: the montecarlo programs run whole vectors (MIN_LOCAL_BATCH) and loop
+  over blocks of ROBOT_BLOCK robots (twsbr_jax.montecarlo.programs). `--xla_cpu_max_isa=AVX`
+  turns FMAs off (the bits then also agree with any batch shape, at some 35 % of the speed).
 
 This module imports nothing from jax, so calling it cannot be too late by itself.
 """
@@ -42,7 +43,7 @@ import sys
 SMALL_LOOP_BYTES = 20_000_000
 _DEVICE_FLAG = "xla_force_host_platform_device_count"
 _BACKEND_FLAG = "xla_backend_extra_options"
-_ISA_FLAG = "xla_cpu_max_isa"
+_WIDTH_FLAG = "xla_cpu_prefer_vector_width"
 
 
 def usable_cores() -> int:
@@ -53,6 +54,17 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def has_avx512() -> bool:
+    """Whether this is an x86-64 CPU with AVX-512 (Linux: `avx512f` among /proc/cpuinfo's flags)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("flags") and " avx512f" in line for line in f)
+    except OSError:
+        return False
+
+
 def xla_flags(existing: str = "", devices: int | None = None) -> str:
     """`existing` XLA_FLAGS plus this project's CPU settings, where the user set none."""
     flags = existing.split()
@@ -60,8 +72,8 @@ def xla_flags(existing: str = "", devices: int | None = None) -> str:
         flags.append(f"--{_DEVICE_FLAG}={devices or usable_cores()}")
     if not any(_BACKEND_FLAG in f for f in flags):
         flags.append(f"--{_BACKEND_FLAG}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}")
-    if not any(_ISA_FLAG in f for f in flags) and platform.machine().lower() in ("x86_64", "amd64"):
-        flags.append(f"--{_ISA_FLAG}=AVX")  # no FMA: results independent of the batch's shape
+    if not any(_WIDTH_FLAG in f for f in flags) and has_avx512():
+        flags.append(f"--{_WIDTH_FLAG}=512")  # 16 float32 lanes: the width the CPU has
     return " ".join(flags)
 
 

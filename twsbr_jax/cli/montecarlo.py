@@ -142,13 +142,14 @@ def run(args) -> int:
         return _replay(args, setup, exp, out)
 
     if args.chunk is not None:
-        from twsbr_jax.montecarlo.programs import MIN_LOCAL_BATCH
+        from twsbr_jax.montecarlo.programs import MIN_LOCAL_BATCH, ROBOT_BLOCK
         from twsbr_jax.montecarlo.sweep import chunk_size
 
         n_dev = len(jax.devices())
         used = chunk_size(args.samples, n_dev, args.chunk)
         if used != args.chunk and jax.process_index() == 0:
-            print(f"note: --chunk {args.chunk} runs as {used}: a multiple of {MIN_LOCAL_BATCH} robots on each of "
+            print(f"note: --chunk {args.chunk} runs as {used}: a multiple of {MIN_LOCAL_BATCH} robots (of {ROBOT_BLOCK} "
+                  f"beyond {ROBOT_BLOCK}) on each of "
                   f"{n_dev} device(s) (so that no result depends on the chunk), and no more than --samples needs")
     res = mc.run_sweep(exp, args.samples, args.seed, chunk=args.chunk,
                        progress=False if args.no_progress else None)

@@ -13,7 +13,9 @@ from jax.sharding import PartitionSpec as P
 
 from twsbr_jax.model.params import field_names
 from twsbr_jax.montecarlo.experiment import Experiment, _with_fields, draw, override_table, sample_data
-from twsbr_jax.montecarlo.programs import AXIS, check_seed, compile_cached, device_mesh, padded_ids, replicated
+from twsbr_jax.montecarlo.programs import (
+    AXIS, check_seed, compile_cached, device_mesh, map_robots, padded_ids, replicated,
+)
 from twsbr_jax.sim.scan import rollout, summarize
 
 
@@ -35,7 +37,7 @@ def _gradient_program(exp: Experiment, mesh: Mesh, fields: tuple, metric: str, m
                 g, (value, status) = jax.grad(f, has_aux=True)(theta0)
             return g, value, status
 
-        return jax.vmap(one)(ids)
+        return map_robots(one, ids)
 
     return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P(), P(), P(AXIS), P()), out_specs=P(AXIS), check_vma=False))
 

@@ -20,12 +20,42 @@ AXIS = "samples"
 # in the flat region and still gives a progress update every ~2.5 s on long horizons.
 DEFAULT_CHUNK_PER_DEVICE = 2048
 
-# Robots per device are always a multiple of this. XLA:CPU vectorizes the batch axis (8 float32
-# lanes here) and runs a remainder that does not fill a vector with scalar code, whose last bits
-# differ: measured on the 2-core AVX-512 machine, per-device batches 1 and 9 (and only samples in
-# the scalar remainder) differ from a batch of 2048, while 8, 16, 48, 80, 512, 1024 agree bit for
-# bit. Multiples of 8 make every sample's result independent of the chunk and the device count.
-MIN_LOCAL_BATCH = 8
+# Robots per device are always a multiple of this, and more than ROBOT_BLOCK of them run as a
+# loop over blocks of exactly ROBOT_BLOCK robots (`map_robots`). Together the two make a sample's
+# result independent of the chunk, the device count and the batch it runs in, with XLA:CPU's
+# fused multiply-adds on (host.py). XLA:CPU vectorizes the batch axis (16 float32 lanes with
+# AVX-512) and runs a remainder that does not fill a vector with other code; and a rollout loop
+# of few enough bytes is compiled into one function, where LLVM forms fused multiply-adds in
+# other places than in a loop whose kernels are launched one by one. Measured on the 2-core
+# AVX-512 machine (realistic profile, 0.5 s, FMAs on, tests/mc_worker.py): per-device batches of
+# 16, 32, 48, 64, 128, 512 and 1024 agree bit for bit, while 8 (half a vector) and 2048 or 4096
+# in one block (past the one-function threshold) differ in the last float32 bit of up to 3430 of
+# 4096 samples.
+MIN_LOCAL_BATCH = 16
+ROBOT_BLOCK = 256
+
+
+def local_batch(n: int) -> int:
+    """`n` robots per device rounded up to what runs whole: a multiple of MIN_LOCAL_BATCH, and
+    of ROBOT_BLOCK beyond one block."""
+    quantum = MIN_LOCAL_BATCH if n <= ROBOT_BLOCK else ROBOT_BLOCK
+    return -(-max(n, 1) // quantum) * quantum
+
+
+def map_robots(fn, xs, block: int | None = None):
+    """`jax.vmap(fn)(xs)` over the leading axis of `xs` (a pytree; one device's robots, a count
+    that `local_batch` returns), run as a loop over blocks of `block` (default ROBOT_BLOCK)
+    robots when there are more: every robot is then computed by the same compiled block,
+    whatever the batch."""
+    block = ROBOT_BLOCK if block is None else block
+    n = jax.tree.leaves(xs)[0].shape[0]
+    if n <= block:
+        return jax.vmap(fn)(xs)
+    if n % block:
+        raise ValueError(f"{n} robots per device is not a whole number of blocks of {block}")
+    blocks = jax.tree.map(lambda a: a.reshape((n // block, block) + a.shape[1:]), xs)
+    out = jax.lax.map(jax.vmap(fn), blocks)
+    return jax.tree.map(lambda a: a.reshape((n,) + a.shape[2:]), out)
 
 
 def init_distributed(coordinator: str, num_processes: int, process_id: int) -> None:
@@ -63,7 +93,8 @@ def to_host(tree):
 
 def padded_ids(ids: list[int], n_devices: int) -> np.ndarray:
     """ids padded (with the last id) to a multiple of the device count, >= MIN_LOCAL_BATCH per
-    device, and to a power-of-two local batch so that a few program shapes serve every call."""
+    device, and to a power-of-two local batch so that a few program shapes serve every call
+    (whole blocks of ROBOT_BLOCK beyond one: both are powers of two)."""
     local = max(MIN_LOCAL_BATCH, -(-len(ids) // n_devices))
     local = 1 << (local - 1).bit_length()
     n = local * n_devices

@@ -15,7 +15,7 @@ from twsbr_jax.model.integrators import State
 from twsbr_jax.montecarlo import uncertainty as unc
 from twsbr_jax.montecarlo.experiment import Experiment, draw, override_table, sample_data
 from twsbr_jax.montecarlo.programs import (
-    AXIS, MIN_LOCAL_BATCH, check_seed, compile_cached, device_mesh, padded_ids, replicated,
+    AXIS, MIN_LOCAL_BATCH, check_seed, compile_cached, device_mesh, map_robots, padded_ids, replicated,
 )
 from twsbr_jax.montecarlo.sweep import sweep_program
 from twsbr_jax.sim.scan import rollout, summarize
@@ -49,7 +49,7 @@ def _trajectory_program(exp: Experiment, cfg: RolloutConfig, mesh: Mesh):
             final, recs = rollout(cfg, sample_data(data, s))
             return summarize(cfg, data.reference, final), recs, s.x0, unc.sampled_outputs(s)
 
-        return jax.vmap(one)(ids)
+        return map_robots(one, ids)
 
     return jax.jit(
         jax.shard_map(local, mesh=mesh, in_specs=(P(), P(), P(AXIS), P()), out_specs=P(AXIS), check_vma=False)

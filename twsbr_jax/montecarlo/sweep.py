@@ -38,7 +38,7 @@ from jax.sharding import PartitionSpec as P
 
 from twsbr_jax.montecarlo.experiment import Experiment, one_metrics, override_table
 from twsbr_jax.montecarlo.programs import (
-    AXIS, DEFAULT_CHUNK_PER_DEVICE, MIN_LOCAL_BATCH, check_seed, compile_cached, device_mesh, replicated, to_host,
+    AXIS, DEFAULT_CHUNK_PER_DEVICE, check_seed, compile_cached, device_mesh, local_batch, map_robots, replicated, to_host,
 )
 
 
@@ -47,21 +47,21 @@ def sweep_program(exp: Experiment, mesh: Mesh, chunk: int):
 
     def local(data, seed, start, table):
         ids = start + jax.lax.axis_index(AXIS).astype(jnp.int32) * n_local + jnp.arange(n_local, dtype=jnp.int32)
-        metrics, sampled = jax.vmap(lambda i: one_metrics(exp, data, seed, i, table))(ids)
+        metrics, sampled = map_robots(lambda i: one_metrics(exp, data, seed, i, table), ids)
         return ids, metrics, sampled
 
     return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=P(), out_specs=P(AXIS), check_vma=False))
 
 
 def chunk_size(samples: int, n_devices: int, chunk: int | None = None) -> int:
-    """The chunk actually used: no bigger than needed, MIN_LOCAL_BATCH-multiple per device."""
+    """The chunk actually used: no bigger than needed, rounded up per device by `local_batch`."""
     if chunk is None:
         chunk = DEFAULT_CHUNK_PER_DEVICE * n_devices
     if isinstance(chunk, bool) or not (isinstance(chunk, (int, np.integer)) and chunk > 0):
         raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
     chunk = min(int(chunk), samples)
     local = -(-chunk // n_devices)
-    return -(-local // MIN_LOCAL_BATCH) * MIN_LOCAL_BATCH * n_devices
+    return local_batch(local) * n_devices
 
 
 class SweepResult(NamedTuple):

@@ -48,7 +48,9 @@ from jax.sharding import PartitionSpec as P
 from twsbr_jax.model.params import field_names
 from twsbr_jax.montecarlo import uncertainty as unc
 from twsbr_jax.montecarlo.experiment import Experiment
-from twsbr_jax.montecarlo.programs import AXIS, MIN_LOCAL_BATCH, check_seed, compile_cached, device_mesh, replicated
+from twsbr_jax.montecarlo.programs import (
+    AXIS, check_seed, compile_cached, device_mesh, local_batch, map_robots, replicated,
+)
 from twsbr_jax.sim.scan import rollout, summarize
 from twsbr_jax.sim.setup import cast_floats
 from twsbr_jax.sim.status import OK
@@ -200,7 +202,7 @@ def _search_program(exp: Experiment, box: SearchBox, mesh: Mesh):
             obj = sum(jnp.where(weights[k] != 0, weights[k] * m[t], 0.0) for k, t in enumerate(TERMS))
             return obj, (m, values)
 
-        (obj, (m, values)), g = jax.vmap(jax.value_and_grad(objective, has_aux=True))(z)
+        (obj, (m, values)), g = map_robots(jax.value_and_grad(objective, has_aux=True), z)
         return obj, g, m, values
 
     return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P(), P(AXIS), P(), P()), out_specs=P(AXIS),
@@ -220,13 +222,13 @@ class Batch(NamedTuple):
 
 class Evaluator:
     """The compiled search program of an experiment and box, called on batches of `size` robots
-    (a multiple of MIN_LOCAL_BATCH per local device, so that no result depends on the batch)."""
+    (`local_batch` robots per local device, so that no result depends on the batch)."""
 
     def __init__(self, exp: Experiment, box: SearchBox, size: int):
         self.exp, self.box = exp, box
         self.mesh = device_mesh(jax.local_devices())
-        per = MIN_LOCAL_BATCH * self.mesh.size
-        self.size = -(-max(int(size), 1) // per) * per
+        n_dev = self.mesh.size
+        self.size = local_batch(-(-max(int(size), 1) // n_dev)) * n_dev
         self.data = replicated(self.mesh, exp.data)
         self.calls = 0
         self.compile_seconds = 0.0
