@@ -231,3 +231,30 @@ def test_two_robot_tuning_refuses_bad_options_before_any_work(capsys):
             main(bad)
         assert e.value.code == 2
         assert bad[1] in capsys.readouterr().err
+
+
+def test_bench_spread_takes_each_figure_of_the_runs_and_drops_one_a_run_lacks():
+    """benchmarks.bench_spread's figures() reads the headline ratios, the best gradient mode and
+    the slowest compile out of a bench.json (the committed one), and spread() gives each figure's
+    median, range and per-run values; a figure that one run lacks (or has as null) is left out
+    rather than spread over the runs that have it."""
+    from pathlib import Path
+
+    from benchmarks.bench_spread import figures, spread
+
+    b = json.loads((Path(__file__).parent.parent / "benchmarks" / "results" / "bench.json").read_text())
+    f = figures(b)
+    assert f["jax_f32_over_native_f32"] == b["headline_ratios"]["jax_f32_over_native_f32"]["value"]
+    assert f["grad_over_forward"] == min(b["grad_over_forward"]["all_modes"].values())
+    assert f["slowest_compile_s"] == max(b["compile_seconds"]["details"].values())
+    other = {k: 2 * v for k, v in f.items()}
+    third = {k: 3 * v for k, v in f.items()}
+    s = spread([f, other, third])
+    r = s["jax_f32_over_native_f32"]
+    assert r["median"] == 2 * f["jax_f32_over_native_f32"] and r["min"] == f["jax_f32_over_native_f32"]
+    assert r["max"] == 3 * f["jax_f32_over_native_f32"] and len(r["per_run"]) == 3
+    # negative control: one run without a figure, one with it null: it is not spread at all
+    del other["grad_over_forward"]
+    third["slowest_compile_s"] = None
+    s = spread([f, other, third])
+    assert "grad_over_forward" not in s and "slowest_compile_s" not in s and "jax_f32_over_native_f32" in s

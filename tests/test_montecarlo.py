@@ -201,12 +201,12 @@ def test_sweep_compiles_once(monkeypatch):
 
     monkeypatch.setattr(mc_experiment, "rollout", counting)
     e = experiment(0.2)  # a new horizon: a new program
-    r = mc.run_sweep(e, 40, SEED, chunk=16)
-    assert r.chunk == 16 and -(-40 // r.chunk) == 3  # three chunks, the last one padded
+    r = mc.run_sweep(e, 72, SEED, chunk=32)
+    assert r.chunk == 32 and -(-72 // r.chunk) == 3  # three chunks, the last one padded
     assert len(traces) == 1
     assert r.compile_seconds > 0
-    np.testing.assert_array_equal(r.samples["sample_id"], np.arange(40))
-    r2 = mc.run_sweep(e, 40, SEED + 1, chunk=16)  # another seed: the same program, no retrace
+    np.testing.assert_array_equal(r.samples["sample_id"], np.arange(72))
+    r2 = mc.run_sweep(e, 72, SEED + 1, chunk=32)  # another seed: the same program, no retrace
     assert len(traces) == 1 and r2.compile_seconds == 0.0
     assert not np.array_equal(r.samples["body_mass"], r2.samples["body_mass"])
 

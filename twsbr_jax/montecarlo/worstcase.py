@@ -221,14 +221,15 @@ class Batch(NamedTuple):
 
 
 class Evaluator:
-    """The compiled search program of an experiment and box, called on batches of `size` robots
-    (`local_batch` robots per local device, so that no result depends on the batch)."""
+    """The compiled search program of an experiment and box, called on batches of up to `size`
+    robots; the program runs them padded to `local_batch` robots per local device, so that no
+    result depends on the batch."""
 
     def __init__(self, exp: Experiment, box: SearchBox, size: int):
         self.exp, self.box = exp, box
         self.mesh = device_mesh(jax.local_devices())
-        n_dev = self.mesh.size
-        self.size = local_batch(-(-max(int(size), 1) // n_dev)) * n_dev
+        self.size = max(int(size), 1)
+        self.program_size = local_batch(-(-self.size // self.mesh.size)) * self.mesh.size
         self.data = replicated(self.mesh, exp.data)
         self.calls = 0
         self.compile_seconds = 0.0
@@ -238,7 +239,7 @@ class Evaluator:
         k = len(z)
         if not 0 < k <= self.size:
             raise ValueError(f"a batch of {k} robots does not fit the program's {self.size}")
-        padded = np.concatenate([z, np.repeat(z[-1:], self.size - k, axis=0)])
+        padded = np.concatenate([z, np.repeat(z[-1:], self.program_size - k, axis=0)])
         dt = np.dtype(self.exp.dtype)
         args = (self.data, jax.device_put(padded, NamedSharding(self.mesh, P(AXIS))),
                 replicated(self.mesh, dt.type(scale)), replicated(self.mesh, np.asarray(weights, dt)))
