@@ -21,15 +21,15 @@ What it sets (only where the user has not set the same flag in XLA_FLAGS):
   Jacobian and gradient for tuning). The option only exists on the CPU backend.
 - `--xla_cpu_prefer_vector_width=512` on an x86-64 CPU with AVX-512 (`avx512f` in
   /proc/cpuinfo): XLA:CPU's LLVM then vectorizes the batch axis 16 float32 lanes wide instead of
-  8. Measured with `python -m benchmarks.bench_spread` beside the same work in hand-vectorized C
-  (docs/performance.md, "Vector width and fused multiply-adds"): JAX / C 0.59 against 0.44 at
-  the default 256-bit width and 0.32-0.37 with FMAs off.
+  8. Measured in separate processes, each beside the same work in hand-vectorized C
+  (docs/performance.md, "Vector width, fused multiply-adds and fixed blocks"): JAX / C 0.57-0.59
+  against 0.44-0.46 at XLA's default 256-bit width and 0.32-0.37 with FMAs off.
   FMAs are on (XLA lets LLVM contract a product and a sum into one fused multiply-add), and where
   LLVM contracts them depends on the shape of the loop around them. A sample's result stays
   independent of the chunk, the device count and the batch because every robot is computed by
   the same compiled code: the montecarlo programs run whole vectors (MIN_LOCAL_BATCH) and loop
   over blocks of ROBOT_BLOCK robots (twsbr_jax.montecarlo.programs). `--xla_cpu_max_isa=AVX`
-  turns FMAs off (the bits then also agree with any batch shape, at some 35 % of the speed).
+  turns FMAs off (the bits then agree for any batch shape, at the speed above).
 
 This module imports nothing from jax, so calling it cannot be too late by itself.
 """

@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "evaluates the starts); the ascent stops earlier when the worst robot found has not got "
                         "worse for 3 iterations, or has failed")
     p.add_argument("--starts", type=cli.positive_int, default=16,
-                   help="robots ascended together (rounded up to 8 per device)")
+                   help="robots ascended together")
     p.add_argument("--pilot", type=_non_negative_int, default=63,
                    help="pilot Monte Carlo samples (ids 0..N-1 of --seed) whose worst become starts")
     p.add_argument("--learning-rate", type=_non_negative_float, default=0.25,
