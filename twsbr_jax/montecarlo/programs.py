@@ -42,6 +42,11 @@ def local_batch(n: int) -> int:
     return -(-max(n, 1) // quantum) * quantum
 
 
+def padded_batch(n: int, n_devices: int) -> int:
+    """The program batch for `n` robots over `n_devices` devices: `local_batch` robots on each."""
+    return local_batch(-(-n // n_devices)) * n_devices
+
+
 def map_robots(fn, xs, block: int | None = None):
     """`jax.vmap(fn)(xs)` over the leading axis of `xs` (a pytree; one device's robots, a count
     that `local_batch` returns), run as a loop over blocks of `block` (default ROBOT_BLOCK)

@@ -15,7 +15,7 @@ from twsbr_jax.model.integrators import State
 from twsbr_jax.montecarlo import uncertainty as unc
 from twsbr_jax.montecarlo.experiment import Experiment, draw, override_table, sample_data
 from twsbr_jax.montecarlo.programs import (
-    AXIS, MIN_LOCAL_BATCH, check_seed, compile_cached, device_mesh, map_robots, padded_ids, replicated,
+    AXIS, check_seed, compile_cached, device_mesh, map_robots, padded_batch, padded_ids, replicated,
 )
 from twsbr_jax.montecarlo.sweep import sweep_program
 from twsbr_jax.sim.scan import rollout, summarize
@@ -135,7 +135,7 @@ def replay(
     if isinstance(sample_id, bool) or not isinstance(sample_id, (int, np.integer)) or not 0 <= sample_id < 2**31:
         raise ValueError(f"sample id {sample_id!r} must be an integer in [0, 2^31)")
     mesh = device_mesh(jax.local_devices())
-    chunk = MIN_LOCAL_BATCH * mesh.size
+    chunk = padded_batch(1, mesh.size)  # the sweep's program for one robot
     args = (
         replicated(mesh, exp.data), replicated(mesh, np.uint32(seed)), replicated(mesh, np.int32(sample_id)),
         replicated(mesh, override_table(overrides, exp.dtype)),

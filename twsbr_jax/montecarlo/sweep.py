@@ -38,7 +38,7 @@ from jax.sharding import PartitionSpec as P
 
 from twsbr_jax.montecarlo.experiment import Experiment, one_metrics, override_table
 from twsbr_jax.montecarlo.programs import (
-    AXIS, DEFAULT_CHUNK_PER_DEVICE, check_seed, compile_cached, device_mesh, local_batch, map_robots, replicated, to_host,
+    AXIS, DEFAULT_CHUNK_PER_DEVICE, check_seed, compile_cached, device_mesh, map_robots, padded_batch, replicated, to_host,
 )
 
 
@@ -54,14 +54,12 @@ def sweep_program(exp: Experiment, mesh: Mesh, chunk: int):
 
 
 def chunk_size(samples: int, n_devices: int, chunk: int | None = None) -> int:
-    """The chunk actually used: no bigger than needed, rounded up per device by `local_batch`."""
+    """The chunk actually used: no bigger than needed, rounded up per device (`padded_batch`)."""
     if chunk is None:
         chunk = DEFAULT_CHUNK_PER_DEVICE * n_devices
     if isinstance(chunk, bool) or not (isinstance(chunk, (int, np.integer)) and chunk > 0):
         raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
-    chunk = min(int(chunk), samples)
-    local = -(-chunk // n_devices)
-    return local_batch(local) * n_devices
+    return padded_batch(min(int(chunk), samples), n_devices)
 
 
 class SweepResult(NamedTuple):

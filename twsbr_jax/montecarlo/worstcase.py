@@ -49,7 +49,7 @@ from twsbr_jax.model.params import field_names
 from twsbr_jax.montecarlo import uncertainty as unc
 from twsbr_jax.montecarlo.experiment import Experiment
 from twsbr_jax.montecarlo.programs import (
-    AXIS, check_seed, compile_cached, device_mesh, local_batch, map_robots, replicated,
+    AXIS, check_seed, compile_cached, device_mesh, map_robots, padded_batch, replicated,
 )
 from twsbr_jax.sim.scan import rollout, summarize
 from twsbr_jax.sim.setup import cast_floats
@@ -222,14 +222,14 @@ class Batch(NamedTuple):
 
 class Evaluator:
     """The compiled search program of an experiment and box, called on batches of up to `size`
-    robots; the program runs them padded to `local_batch` robots per local device, so that no
-    result depends on the batch."""
+    robots; the program runs them padded to `padded_batch` (whole vectors per local device), so
+    that no result depends on the batch."""
 
     def __init__(self, exp: Experiment, box: SearchBox, size: int):
         self.exp, self.box = exp, box
         self.mesh = device_mesh(jax.local_devices())
         self.size = max(int(size), 1)
-        self.program_size = local_batch(-(-self.size // self.mesh.size)) * self.mesh.size
+        self.program_size = padded_batch(self.size, self.mesh.size)
         self.data = replicated(self.mesh, exp.data)
         self.calls = 0
         self.compile_seconds = 0.0
