@@ -176,6 +176,35 @@ def test_a_motor_too_weak_to_hold_the_robot_is_a_fell_sample():
     assert float(m["max_abs_voltage_demand_V"]) > 10 * 0.05
 
 
+@pytest.mark.slow  # compiles two motor runs
+def test_the_motor_driver_is_off_until_the_first_command_arrives(x64):
+    # A robot that starts moving (the figure eight starts on its reference at 0.44 m/s): until the
+    # first delayed command arrives the driver's outputs are off, so no current flows and the
+    # wheels get no torque, exactly as with the torque source's zero torque. (Zero volts instead
+    # would short the spinning motors: Kb N w / R, about 4 A of braking here.)
+    sc = scenario("figure8", None, 1.0)
+    hw = hwm.realistic("paper").replace(sensors=False, delay=0.01)  # two 5 ms control periods
+
+    def run(hardware, duration):
+        s = make_setup(Params.paper(), sc.reference, duration=duration, hardware=hardware, dtype=jnp.float64,
+                       save_every=1)
+        res = simulate(s)
+        return res.metrics, res.trajectory["state"][-1]
+
+    m, x_motor = run(hw, 0.01)
+    _, x_torque = run(hw.replace(motors=False), 0.01)
+    assert float(m["max_abs_current_A"]) == 0.0 and float(m["max_abs_voltage_V"]) == 0.0
+    np.testing.assert_allclose(x_motor, x_torque, rtol=0, atol=1e-12)
+    w = 0.44 / Params.paper().wheel_radius
+    shorted = abs(float(hwm.current_demand(hw.data(), 0.0, w)))
+    assert shorted > 3.0  # what zero volts would have drawn
+    # Negative control: once the commands arrive, current flows and the two runs part.
+    m2, x_motor2 = run(hw, 0.02)
+    _, x_torque2 = run(hw.replace(motors=False), 0.02)
+    assert float(m2["max_abs_current_A"]) > 1e-3  # 0.028 A: the feed-forward of a robot rolling on its path
+    assert np.max(np.abs(x_motor2 - x_torque2)) > 1e-6
+
+
 @pytest.mark.slow  # compiles three motor runs
 def test_undelivered_torque_counts_what_the_supply_and_driver_could_not_give():
     """Metrics.sum_sq_undelivered_torque (the tuner's penalty on asking more than the motors
@@ -429,6 +458,12 @@ def test_hardware_section_of_the_uncertainty_file_and_its_bad_keys():
     with pytest.raises(ValueError, match="draws sensor field 'gyro_bias_pitch' but the hardware has no sensors"):
         mc.make_experiment(Params.paper(), duration=0.5,
                            spec=unc.UncertaintySpec.from_dict({"hardware": {"gyro_bias_pitch": {"abs": 0.01}}}))
+    # The odometry's residual errors need calibrated odometry (the realistic profiles have it).
+    spec = unc.UncertaintySpec.from_dict({"hardware": {"odometry_radius_error": {"abs": 0.005}}})
+    uncalibrated = hwm.realistic("paper").replace(calibrated_odometry=False)
+    with pytest.raises(ValueError, match="draws odometry field 'odometry_radius_error' but the odometry is not calibrated"):
+        mc.make_experiment(Params.paper(), duration=0.5, spec=spec, hardware=uncalibrated)
+    assert mc.make_experiment(Params.paper(), duration=0.5, spec=spec, hardware=hwm.realistic("paper"))
 
 
 @pytest.mark.slow

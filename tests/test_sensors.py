@@ -103,6 +103,46 @@ def test_odometry_starts_at_the_start_pose_on_a_robot_unlike_the_nominal(x64):
     assert abs(float(seen_abs.state.theta) - math.pi / 4) > 0.1
 
 
+def test_calibrated_odometry_uses_the_robots_geometry_with_its_residual_errors(x64):
+    # The realistic profiles calibrate the odometry: the estimator computes with the robot's own
+    # wheel radius and half track, times (1 + the calibration's residual error).
+    cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_pitch=0.0)
+    assert cfg.calibrated_odometry
+    p = Params.paper()
+    r0, b0 = p.wheel_radius, p.track / 2
+    r, b = 0.82 * r0, 1.1 * b0  # the robot's own
+    x0 = _rest()._replace(theta=jnp.asarray(math.pi / 4))
+    origin = sensors.encoder_origin(r, b, x0)
+    # Later: turned by 0.5 rad and rolled 0.3 m.
+    x1 = x0._replace(theta=x0.theta + 0.5, s=x0.s + 0.3)
+    count = 2 * math.pi / 1320
+
+    def seen(cfg, hw_robot):
+        rd = sensors.read(cfg, hw_robot, r, b, p.gravity, x1, origin, None, 1, T)
+        r_odo, b_odo = est.odometry_geometry(cfg, hw_robot, r, b, r0, b0)
+        _, e = est.update(est.init(x0, (0.0, 0.0)), rd, hw_robot, r_odo, b_odo, T, jnp.asarray(False), x0)
+        return e.state
+
+    # Exact calibration: the true turn and distance, up to one encoder count.
+    e = seen(cfg, hw)
+    assert abs(float(e.theta) - (math.pi / 4 + 0.5)) < r / b * count
+    assert abs(float(e.s) - 0.3) < r * count
+    # Residual errors e_r, e_b: distances scale by 1 + e_r, turns by (1 + e_r) / (1 + e_b).
+    cfg_e, hw_e = _hw(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_pitch=0.0,
+                      odometry_radius_error=0.02, odometry_track_error=-0.01)
+    e = seen(cfg_e, hw_e)
+    assert abs(float(e.theta) - (math.pi / 4 + 0.5 * 1.02 / 0.99)) < r / b * count
+    assert abs(float(e.s) - 0.3 * 1.02) < r * count
+    # Negative control: uncalibrated odometry computes with r0, b0 and mis-scales both.
+    cfg_n, hw_n = _hw(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_pitch=0.0,
+                      calibrated_odometry=False)
+    assert not cfg_n.calibrated_odometry
+    e = seen(cfg_n, hw_n)
+    assert abs(float(e.theta) - (math.pi / 4 + 0.5 * r0 * b / (r * b0))) < r0 / b0 * count
+    assert abs(float(e.s) - 0.3 * r0 / r) < r0 * count
+    assert abs(float(e.s) - 0.3) > 0.05
+
+
 @pytest.mark.slow  # 1-3 s on the shared host (the fast tier is at its budget)
 def test_raw_readings_give_whole_counts_and_nan_without_an_encoder(x64):
     cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0)
@@ -265,6 +305,9 @@ def test_tilt_estimate_noise_std_matches_the_documented_formula(x64):
     ("sensor_seed", -1, "sensor_seed=-1 must be an integer in"),
     ("sensor_seed", 2**32, "sensor_seed=4294967296 must be an integer in"),
     ("sensors", 1, "sensors=1 must be true or false"),
+    ("calibrated_odometry", "yes", "calibrated_odometry='yes' must be true or false"),
+    ("odometry_radius_error", 0.5, "odometry_radius_error=0.5 must be finite and between -0.5 and 0.5"),
+    ("odometry_track_error", math.nan, "odometry_track_error=nan must be finite and between -0.5 and 0.5"),
 ])
 def test_bad_sensor_fields_are_refused_naming_the_value(field, value, msg):
     with pytest.raises(ValueError, match=msg.replace("(", r"\(").replace(")", r"\)")):

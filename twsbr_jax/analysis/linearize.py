@@ -110,13 +110,15 @@ def linearize(setup: Setup) -> Linearization:
     leaves, treedef = jax.tree.flatten(side0)
     nc = len(leaves)
     r0, b0 = nominal.wheel_radius, nominal.track / 2
+    # The odometry's geometry (with sensors: the nominal one, or the robot's as calibrated).
+    r_odo, b_odo = est_mod.odometry_geometry(hwc, hw, r, b, r0, b0) if with_sensors else (r0, b0)
 
     def step(cv, yv):
         est, cstate = jax.tree.unflatten(treedef, [cv[i] for i in range(nc)])
         x = State(*yv)
         if with_sensors:  # as the rollout's control step: sensors -> estimator -> controller
             rd = sensors.read(hwc, hw, r, b, plant.gravity, x, origin, None, 0, T)
-            est, estimate = est_mod.update(est, rd, hw_nom, r0, b0, T, jnp.asarray(False), rest)
+            est, estimate = est_mod.update(est, rd, hw_nom, r_odo, b_odo, T, jnp.asarray(False), rest)
             seen, rates = estimate.state, estimate.wheel_rates
         else:
             seen = x

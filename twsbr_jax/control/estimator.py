@@ -1,8 +1,8 @@
 """The controller's state estimator: the state it believes, built from the sensors' readings.
 
 Per control period T (docs/hardware.md, "The estimator"; every number is the controller's own:
-its nominal wheel radius r0 and half track b0, and the estimator parameters of
-`SetupData.hardware_nominal`):
+the estimator parameters of `SetupData.hardware_nominal`, and the odometry's wheel radius r0 and
+half track b0, `odometry_geometry`: the nominal ones, or the robot's as calibrated):
 
 - tilt: a complementary filter, alpha_k = a (alpha_{k-1} + T g_k) + (1 - a) alpha_acc,k, with
   a = tau / (tau + T), g_k the gyro's pitch rate and alpha_acc = atan2(-accel_x, accel_z). The
@@ -60,6 +60,17 @@ class Estimate(NamedTuple):
 
     state: State
     wheel_rates: tuple
+
+
+def odometry_geometry(hwc, hw: HardwareData, r, b, r_nominal, b_nominal):
+    """The wheel radius and half track [m] the odometry computes with: the robot's own r, b as
+    its calibration measured them, r (1 + odometry_radius_error), b (1 + odometry_track_error)
+    (`hwc.calibrated_odometry`; `hw` the robot's hardware numbers), else the controller's
+    nominal ones (on a robot unlike the nominal, the odometry then mis-scales every distance by
+    r0 / r and every turn by r0 b / (r b0))."""
+    if hwc.calibrated_odometry:
+        return r * (1 + hw.odometry_radius_error), b * (1 + hw.odometry_track_error)
+    return r_nominal, b_nominal
 
 
 def init(x0: State, rates: tuple) -> EstimatorState:

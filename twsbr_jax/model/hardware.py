@@ -26,7 +26,9 @@ Sensors (`sensors = True`; the readings in `model.sensors`, the controller's est
 `control.estimator`): wheel encoders of `encoder_cpr` counts per wheel revolution, a gyro (pitch
 and yaw rate: white noise of density `gyro_noise_density`, a constant bias per robot) and an
 accelerometer (white noise of density `accel_noise_density`); the controller then sees only the
-estimate of the state. Each robot's noise stream comes from its `sensor_seed`.
+estimate of the state. Each robot's noise stream comes from its `sensor_seed`. The odometry
+uses the controller's nominal wheel radius and track, or (`calibrated_odometry`, the realistic
+profiles) the robot's own as a calibration measured them, with the calibration's residual errors.
 """
 
 from __future__ import annotations
@@ -47,10 +49,13 @@ MOTOR_FIELDS = ("torque_constant", "back_emf_constant", "resistance", "gear_rati
 SENSOR_FIELDS = ("gyro_noise_density", "gyro_bias_pitch", "gyro_bias_yaw", "accel_noise_density")
 # ... and the estimator's own parameters (the controller's: read from hardware_nominal).
 ESTIMATOR_FIELDS = ("encoder_cpr", "speed_filter_hz", "tilt_filter_tau")
-NUMERIC_FIELDS = ("delay",) + MOTOR_FIELDS + SENSOR_FIELDS + ESTIMATOR_FIELDS
+# The residual errors of this robot's odometry calibration (the robot's: drawn per robot; used
+# with calibrated_odometry, see `Hardware`).
+ODOMETRY_FIELDS = ("odometry_radius_error", "odometry_track_error")
+NUMERIC_FIELDS = ("delay",) + MOTOR_FIELDS + SENSOR_FIELDS + ESTIMATOR_FIELDS + ODOMETRY_FIELDS
 # The fields a Monte Carlo study may draw per robot (the estimator's parameters are the
 # controller's design, the encoder's count a whole number: not drawn).
-DRAWABLE_FIELDS = ("delay",) + MOTOR_FIELDS + SENSOR_FIELDS
+DRAWABLE_FIELDS = ("delay",) + MOTOR_FIELDS + SENSOR_FIELDS + ODOMETRY_FIELDS
 # Validity rule per numeric field: (predicate, words).
 _RULES = {
     "delay": (lambda v: math.isfinite(v) and v >= 0, "finite and >= 0"),
@@ -60,6 +65,8 @@ _RULES = {
     "gyro_bias_pitch": (math.isfinite, "finite"),
     "gyro_bias_yaw": (math.isfinite, "finite"),
     "speed_filter_hz": (lambda v: v > 0, "> 0 (inf for no filter)"),
+    "odometry_radius_error": (lambda v: math.isfinite(v) and abs(v) < 0.5, "finite and between -0.5 and 0.5"),
+    "odometry_track_error": (lambda v: math.isfinite(v) and abs(v) < 0.5, "finite and between -0.5 and 0.5"),
 }
 _POSITIVE_RULE = (lambda v: math.isfinite(v) and v > 0, "finite and > 0")
 UNITS = {
@@ -80,8 +87,13 @@ UNITS = {
     "gyro_bias_yaw": "rad/s",
     "accel_noise_density": "m/s^2/sqrt(Hz)",
     "tilt_filter_tau": "s",
+    "calibrated_odometry": "-",
+    "odometry_radius_error": "-",
+    "odometry_track_error": "-",
     "sensor_seed": "-",
 }
+# The switches (true or false).
+BOOL_FIELDS = ("motors", "sensors", "calibrated_odometry")
 # Fields that take None (`--hw-param NAME=none`, `NAME = "none"` in TOML).
 NONE_FIELDS = ("control_rate", "encoder_cpr")
 
@@ -96,7 +108,8 @@ class Hardware:
     delay [s]: measurement-to-actuation delay: the command computed from the measurement at t_k
         acts from t_k + delay to t_{k+1} + delay (whole and fractional control periods; applied
         on the integration grid, so exact when delay is a multiple of dt, else rounded to it).
-        Before the first command arrives the wheels get zero (torque or voltage).
+        Before the first command arrives the wheels get no torque (with motors: the driver's
+        outputs are off, no current flows).
     motors: False: the commanded wheel torques act directly (the paper's torque source);
         True: DC motors (the fields below), driven by the voltage the controller computes from
         its torque command through its own (nominal) motor model.
@@ -112,6 +125,10 @@ class Hardware:
         control sample: density * sqrt(control rate)); gyro_bias_pitch, gyro_bias_yaw [rad/s]:
         their constant bias (one per robot); accel_noise_density [m/s^2/sqrt(Hz)]: white noise of
         each accelerometer axis; tilt_filter_tau [s]: the complementary filter's time constant;
+    calibrated_odometry: False: the odometry uses the controller's nominal wheel radius r0 and
+        half track b0 (a robot whose wheels were never measured); True: the robot's own, as its
+        calibration found them: r (1 + odometry_radius_error) and b (1 + odometry_track_error),
+        the errors being what the calibration left (relative, per robot; 0: exact).
     sensor_seed: the robot's noise stream (an integer in [0, 2^32)); the Monte Carlo draws one
         per sample.
     """
@@ -133,6 +150,9 @@ class Hardware:
     gyro_bias_yaw: float = 0.0
     accel_noise_density: float = 0.0
     tilt_filter_tau: float = 0.5
+    calibrated_odometry: bool = False
+    odometry_radius_error: float = 0.0
+    odometry_track_error: float = 0.0
     sensor_seed: int = 0
 
     def __post_init__(self):
@@ -141,7 +161,7 @@ class Hardware:
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 0):
                 raise ValueError(f"hardware control_rate={r!r} must be a finite number of Hz > 0")
             object.__setattr__(self, "control_rate", float(r))
-        for name in ("motors", "sensors"):
+        for name in BOOL_FIELDS:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"hardware {name}={getattr(self, name)!r} must be true or false")
         cpr = self.encoder_cpr
@@ -193,7 +213,8 @@ class Hardware:
         noisy = self.gyro_noise_density > 0 or self.accel_noise_density > 0 or sensor_noise
         return HardwareConfig(delay_slots=delay_slots, motors=self.motors, sensors=self.sensors,
                               encoders=self.sensors and self.encoder_cpr is not None,
-                              sensor_noise=self.sensors and noisy)
+                              sensor_noise=self.sensors and noisy,
+                              calibrated_odometry=self.sensors and self.calibrated_odometry)
 
     def to_dict(self) -> dict:
         return {n: getattr(self, n) for n in FIELDS}
@@ -219,6 +240,8 @@ class HardwareData(NamedTuple):
     encoder_cpr: Any
     speed_filter_hz: Any
     tilt_filter_tau: Any
+    odometry_radius_error: Any
+    odometry_track_error: Any
     sensor_seed: Any  # uint32: not cast to the simulation dtype, never differentiated
 
 
@@ -230,7 +253,8 @@ class HardwareConfig:
         acts at once); a delay of up to delay_slots periods minus one integration step is exact
         (longer ones are clipped there). motors: DC motors on (see `Hardware`). sensors: the
         controller sees the estimator's state; encoders: the wheel angles are quantized (else
-        exact); sensor_noise: the gyro and accelerometer noise is drawn (skipped when False).
+        exact); sensor_noise: the gyro and accelerometer noise is drawn (skipped when False);
+        calibrated_odometry: the odometry uses the robot's calibrated geometry (see `Hardware`).
     """
 
     delay_slots: int = 0
@@ -238,12 +262,13 @@ class HardwareConfig:
     sensors: bool = False
     encoders: bool = False
     sensor_noise: bool = False
+    calibrated_odometry: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.delay_slots, int) and self.delay_slots >= 0):
             raise ValueError(f"delay_slots must be an integer >= 0, got {self.delay_slots!r}")
-        if (self.encoders or self.sensor_noise) and not self.sensors:
-            raise ValueError("encoders and sensor_noise need sensors = True")
+        if (self.encoders or self.sensor_noise or self.calibrated_odometry) and not self.sensors:
+            raise ValueError("encoders, sensor_noise and calibrated_odometry need sensors = True")
 
     @property
     def is_ideal(self) -> bool:
@@ -347,6 +372,10 @@ MPU6050_ACCEL_DENSITY = 400e-6 * 9.80665  # m/s^2/sqrt(Hz)
 # uniform quantization noise, std 0.92 / sqrt(12) deg/s per 250 Hz sample, i.e. that / sqrt(250 Hz).
 HITECHNIC_GYRO_DENSITY = math.radians(0.92 / math.sqrt(12)) / math.sqrt(250.0)  # rad/s/sqrt(Hz)
 
+# Every realistic profile has calibrated odometry (assumption): a robot one builds has its wheel
+# radius and track measured (a caliper, or a drive-and-turn calibration), while its masses,
+# inertias and friction stay the +-20 % unknowns the robust controller is for. The residuals are
+# 0 here; a study gives them a spread ([hardware] odometry_radius_error = { abs = 0.005 }).
 REALISTIC = {
     # NXTway-GS (Yamamoto, "NXTway-GS Model-Based Design", 2008): 4 ms loop, NXT motor constants
     # (Kt 0.317 N m/A, Kb 0.468 V s/rad, R 6.69 ohm, constants at the output shaft: N = 1);
@@ -359,7 +388,7 @@ REALISTIC = {
                        resistance=6.69, gear_ratio=1.0, voltage_limit=8.0, current_limit=math.inf,
                        sensors=True, encoder_cpr=360, speed_filter_hz=10.0, gyro_noise_density=HITECHNIC_GYRO_DENSITY,
                        gyro_bias_pitch=0.01, gyro_bias_yaw=0.01, accel_noise_density=MPU6050_ACCEL_DENSITY,
-                       tilt_filter_tau=0.5),
+                       tilt_filter_tau=0.5, calibrated_odometry=True),
     # TWIPR: no published motor data found; assumed geared DC motors on a 4S lithium pack
     # (14.8 V), 100 Hz loop, one period of delay (docs/hardware.md lists each assumption).
     # Sensors (assumptions): 11-pulse Hall encoders in quadrature behind the 30:1 gear (1320
@@ -368,14 +397,14 @@ REALISTIC = {
                       resistance=2.0, gear_ratio=30.0, voltage_limit=14.8, current_limit=3.0,
                       sensors=True, encoder_cpr=1320, speed_filter_hz=10.0, gyro_noise_density=MPU6050_GYRO_DENSITY,
                       gyro_bias_pitch=0.005, gyro_bias_yaw=0.005, accel_noise_density=MPU6050_ACCEL_DENSITY,
-                      tilt_filter_tau=0.5),
+                      tilt_filter_tau=0.5, calibrated_odometry=True),
     # The paper's robot: the paper gives no hardware; assumed 200 Hz loop, one period of delay,
     # geared 12 V DC motors with a 5 A driver limit; sensors as the TWIPR's, speed filter 20 Hz.
     "paper": Hardware(control_rate=200.0, delay=0.005, motors=True, torque_constant=0.03, back_emf_constant=0.03,
                       resistance=2.0, gear_ratio=30.0, voltage_limit=12.0, current_limit=5.0,
                       sensors=True, encoder_cpr=1320, speed_filter_hz=20.0, gyro_noise_density=MPU6050_GYRO_DENSITY,
                       gyro_bias_pitch=0.005, gyro_bias_yaw=0.005, accel_noise_density=MPU6050_ACCEL_DENSITY,
-                      tilt_filter_tau=0.5),
+                      tilt_filter_tau=0.5, calibrated_odometry=True),
 }
 
 
@@ -429,11 +458,11 @@ def load_hardware(path, preset: str) -> Hardware:
 
 def parse_value(name: str, text: str):
     """The value of `--hw-param NAME=VALUE` (numbers; 'none' for control_rate and encoder_cpr;
-    true/false/1/0 for motors and sensors; an integer for sensor_seed)."""
+    true/false/1/0 for motors, sensors and calibrated_odometry; an integer for sensor_seed)."""
     if name not in FIELDS:
         raise ValueError(f"--hw-param: unknown hardware field {name!r}; fields are {list(FIELDS)}")
     t = text.strip().lower()
-    if name in ("motors", "sensors"):
+    if name in BOOL_FIELDS:
         if t in ("true", "1", "yes", "on"):
             return True
         if t in ("false", "0", "no", "off"):

@@ -95,6 +95,10 @@ def with_hardware_spreads(setup: Setup, spec: unc.UncertaintySpec) -> Setup:
         # Noise drawn from a noiseless profile: the program must draw the noise.
         setup = setup.with_config(hardware=dataclasses.replace(cfg.hardware, sensor_noise=True))
         cfg = setup.config
+    odometry = [n for n in spec.hardware_fields if n in hwm.ODOMETRY_FIELDS]
+    if odometry and not cfg.hardware.calibrated_odometry:
+        raise ValueError(f"the uncertainty spec draws odometry field {odometry[0]!r} but the odometry is not "
+                         "calibrated (use --hardware realistic or --hw-param calibrated_odometry=true)")
     if motor and not cfg.hardware.motors:
         raise ValueError(f"the uncertainty spec draws motor field {motor[0]!r} but the hardware has no motors "
                          "(use --hardware realistic or --hw-param motors=true)")

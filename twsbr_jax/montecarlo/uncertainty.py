@@ -21,10 +21,10 @@ Spec (`UncertaintySpec`, hashable: it is part of the compiled program):
   the sine amplitude vector and the sensor-noise std vector of the base disturbance.
 - initial: per State field an absolute `Spread` added to the nominal initial state.
 - hardware: per drawable hardware field (`model.hardware.DRAWABLE_FIELDS`: delay, the motor
-  constants, the supply and current limits, the gyro's and accelerometer's noise densities and
-  the gyro's biases) a `Spread` around the run's hardware, clipped like a positive parameter
-  (delay and noise densities: kept >= 0; biases: not clipped; an infinite current limit stays
-  infinite). The controller keeps its nominal hardware model. The loop rate, whether there are
+  constants, the supply and current limits, the gyro's and accelerometer's noise densities, the
+  gyro's biases and the odometry calibration's residual errors) a `Spread` around the run's
+  hardware, clipped like a positive parameter (delay and noise densities: kept >= 0; biases: not
+  clipped; odometry errors: kept within +-0.5; an infinite current limit stays infinite). The controller keeps its nominal hardware model. The loop rate, whether there are
   motors or sensors, and the estimator's parameters are not drawn. With sensors, every sample
   also gets its own sensor-noise seed (`sensor_seed`).
 
@@ -118,6 +118,7 @@ delay = { abs = 0.002 }            # s, +-2 ms uniform around the profile's dela
 # resistance = 0.1                 # +-10 % uniform: motor fields need motors (--hardware realistic)
 # torque_constant = { rel = 0.05, dist = "normal" }
 # gyro_bias_pitch = { abs = 0.01 } # rad/s, +-0.01 around the profile's bias: sensor fields need sensors
+# odometry_radius_error = { abs = 0.005 }  # +-0.5 % left by the wheel calibration (calibrated_odometry)
 """
 
 
@@ -201,7 +202,7 @@ class UncertaintySpec:
             if sp.rel:
                 raise ValueError(f"initial {name}: only absolute spreads (abs=) make sense for a state")
         for name, sp in self.hardware:
-            if name in ("control_rate", "motors", "sensors"):
+            if name in ("control_rate",) + hwm.BOOL_FIELDS:
                 raise ValueError(f"hardware {name} is static (part of the compiled program): it cannot be drawn per robot")
             if name in hwm.ESTIMATOR_FIELDS or name == "sensor_seed":
                 raise ValueError(f"hardware {name} is not drawn per robot (the estimator's parameters are the "
@@ -476,12 +477,14 @@ def clip_param(name: str, v, center):
 
 def clip_hardware(name: str, v, center):
     """A hardware field's value `v` (spread around `center`) clipped to valid values (delay and
-    noise densities >= 0, biases of either sign, the others > 0; an infinite current limit stays
-    infinite)."""
+    noise densities >= 0, biases of either sign, odometry errors within +-0.5, the others > 0; an
+    infinite current limit stays infinite)."""
     if name in ("delay", "gyro_noise_density", "accel_noise_density"):
         return jnp.maximum(v, 0.0)
     if name in ("gyro_bias_pitch", "gyro_bias_yaw"):
         return v  # a bias of either sign
+    if name in hwm.ODOMETRY_FIELDS:
+        return jnp.clip(v, -0.5, 0.5)  # a relative error of either sign, the geometry kept > 0
     return jnp.where(jnp.isfinite(center), jnp.maximum(v, POSITIVE_FLOOR * center), center)
 
 

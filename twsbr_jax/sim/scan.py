@@ -134,7 +134,7 @@ def _plant_accel(cfg: RolloutConfig, plant: Params, disturbance: Disturbance, u,
 
 
 def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, kc, hw, hw_nom, step_and_accel, u,
-                       meas, x, t, hcarry: "HardwareCarry", rates=None):
+                       meas, x, t, k, hcarry: "HardwareCarry", rates=None):
     """One control period's integration steps with the hardware: the delay line and DC motors.
 
     The actuator command of this period (wheel torques, or with motors the voltages the
@@ -143,7 +143,10 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
     delay line; integration step j of the period applies the command of period
     floor((k S + j - n) / S), n = round(delay / dt) integration steps of delay, S = substeps:
     a delay of whole periods shifts by whole periods, a fractional one switches commands inside
-    the period. Commands from before t = 0 are zero. Returns the state, the hardware carry, the
+    the period. Before the first command arrives the wheels get no torque: zero torque, or with
+    motors the driver's outputs off (no current), as a driver is until it is first commanded (a
+    zero voltage would short the motors and brake a robot that starts moving). k: the control
+    period's index. Returns the state, the hardware carry, the
     wheel contact's (smallest normal force, largest squared friction ratio) over the steps, and
     the squared wheel torque [(N m)^2] the motors could not give (summed over the wheels: the
     voltage asked above the supply times N Kt / R, and the mean over the steps of the current
@@ -176,9 +179,12 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         new = tuple(materialize(jnp.take(line, whole)) for line in lines)
         old = tuple(materialize(jnp.take(line, whole + 1)) for line in lines)
         per_step = [tuple(jnp.where(j < frac, o, w) for o, w in zip(old, new)) for j in range(S)]
+        # Whether step j's command was computed at t >= 0 (period k - whole, or k - whole - 1).
+        driven = [jnp.where(j < frac, k >= whole + 1, k >= whole) for j in range(S)]
         history = tuple((a,) + h[:-1] for a, h in zip(act, hcarry.history))
     else:
         per_step = [act] * S
+        driven = [None] * S
 
     max_v, max_i, max_id = hcarry.max_abs_voltage, hcarry.max_abs_current, hcarry.max_abs_current_demand
     xn = x
@@ -187,9 +193,12 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         cmd = per_step[j]
         if hwc.motors:
             volts = (hwm.applied_voltage(hw, cmd[0]), hwm.applied_voltage(hw, cmd[1]))
-            accel = _motor_accel(consts, hw, disturbance, volts)
+            accel = _motor_accel(consts, hw, disturbance, volts, driven[j])
             wr, wl = hwm.wheel_rates(consts.r, consts.b, xn.omega, xn.v, xn.alpha_dot)
             amps = (jnp.abs(hwm.current_demand(hw, volts[0], wr)), jnp.abs(hwm.current_demand(hw, volts[1], wl)))
+            if driven[j] is not None:  # outputs off: no voltage applied, no current
+                volts = tuple(jnp.where(driven[j], v, 0.0) for v in volts)
+                amps = tuple(jnp.where(driven[j], a, 0.0) for a in amps)
             asked = jnp.maximum(*amps)
             max_v = jnp.maximum(max_v, jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])))
             max_i = jnp.maximum(max_i, jnp.minimum(asked, hw.current_limit))  # |clip(i)| = min(|i|, limit)
@@ -207,13 +216,17 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
     return xn, HardwareCarry(history, max_v, max_i, None, max_vd, max_id), n_min, ratio_sq, undelivered_sq
 
 
-def _motor_accel(consts, hw, disturbance: Disturbance, volts):
+def _motor_accel(consts, hw, disturbance: Disturbance, volts, driven=None):
     """Accelerations with the applied voltages held: each wheel's torque follows its rate at
-    every integrator stage (the torque-speed line of `model.hardware`), then the torque limit."""
+    every integrator stage (the torque-speed line of `model.hardware`), then the torque limit.
+    driven: False where the driver's outputs are still off (no torque); None: always on."""
 
     def accel(t, x: State):
         wr, wl = hwm.wheel_rates(consts.r, consts.b, x.omega, x.v, x.alpha_dot)
-        uf = dyn.input_forces(consts, hwm.motor_torque(hw, volts[0], wr), hwm.motor_torque(hw, volts[1], wl))
+        tau = (hwm.motor_torque(hw, volts[0], wr), hwm.motor_torque(hw, volts[1], wl))
+        if driven is not None:
+            tau = tuple(jnp.where(driven, v, 0.0) for v in tau)
+        uf = dyn.input_forces(consts, *tau)
         return dyn.accel_fast(consts, x.alpha, x.omega, x.v, x.alpha_dot, uf, disturbance.force(t))
 
     return accel
@@ -297,6 +310,10 @@ def rollout(cfg: RolloutConfig, data: SetupData):
     encoder_origin = (sensors.encoder_origin(consts.r, consts.b, State(*(jnp.asarray(v, dtype) for v in x0)))
                       if hwc.sensors else None)
 
+    # The odometry's geometry (nominal, or the robot's as calibrated): a loop invariant.
+    r_odo, b_odo = (est_mod.odometry_geometry(hwc, hw, consts.r, consts.b, nominal.wheel_radius, nominal.track / 2)
+                    if hwc.sensors else (None, None))
+
     def control_step(carry: Carry, row: RefRow):
         x, k = carry.x, carry.k
         t = k.astype(dtype) * tc
@@ -307,8 +324,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             # The sensors read the true state; the controller sees only the estimate.
             rd = sensors.read(hwc, hw, consts.r, consts.b, plant.gravity, x, encoder_origin, noise_key, k, tc)
             # x0: the start state as the carry starts from it (cast and batched below, before the scan).
-            est_state, estimate = est_mod.update(carry.hw.estimator, rd, hw_nom, nominal.wheel_radius,
-                                                 nominal.track / 2, tc, k == 0, x0)
+            est_state, estimate = est_mod.update(carry.hw.estimator, rd, hw_nom, r_odo, b_odo, tc, k == 0, x0)
             seen = State(*(materialize(v) for v in estimate.state))
         meas = disturbance.measure(seen, k) if cfg.sensor_noise else seen
         out = ctrl.step(cparams, meas, ref, carry.controller, tc)
@@ -330,7 +346,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
         else:
             rates = estimate.wheel_rates if hwc.sensors else None
             xn, hw_new, n_min, ratio_sq, undelivered_sq = _hardware_substeps(
-                cfg, plant, nominal, disturbance, consts, kc, hw, hw_nom, step_and_accel, u, meas, x, t, carry.hw, rates)
+                cfg, plant, nominal, disturbance, consts, kc, hw, hw_nom, step_and_accel, u, meas, x, t, k, carry.hw, rates)
             hw_new = hw_new._replace(estimator=est_state)
         ref_int = tuple(a + b for a, b in zip(carry.ref_int, row.increment))
         xn = State(*(materialize(v) for v in xn))
