@@ -164,10 +164,12 @@ def test_identify_figure8_log_of_another_robot(tmp_path):
     for name in truth:
         assert abs(est[name] - truth[name]) < 3 * se[name], (name, est[name], se[name])
     assert rec["identifiable"]["gyro_bias_pitch"]
-    # Negative controls: the start value (the preset's bias) is outside 3 standard errors (the
-    # check can fail), and so is the truth with the white-residual Gauss-Newton errors (they
-    # understate the errors of this coloured residual: the sandwich is needed).
-    assert abs(rec["start"]["gyro_bias_pitch"] - est["gyro_bias_pitch"]) > 3 * se["gyro_bias_pitch"]
+    # Negative controls: a gyro without bias is outside 3 standard errors (the check can fail;
+    # the preset's 0.005 rad/s no longer is: 2.7 errors from the estimate since the motor driver
+    # stays off until its first command, which took the start's braking kick out of this log),
+    # and so is the truth with the white-residual Gauss-Newton errors (they understate the
+    # errors of this coloured residual: the sandwich is needed).
+    assert abs(0.0 - est["gyro_bias_pitch"]) > 3 * se["gyro_bias_pitch"]
     gn = rec["std_errors_gauss_newton"]["gyro_bias_pitch"]
     assert abs(est["gyro_bias_pitch"] - truth["gyro_bias_pitch"]) > 3 * gn
     assert 0.8 < rec["residuals"]["residual_std"] < 1.2  # the second pass's weights: unit residual by design
