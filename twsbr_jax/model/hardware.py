@@ -65,9 +65,12 @@ _RULES = {
     "gyro_bias_pitch": (math.isfinite, "finite"),
     "gyro_bias_yaw": (math.isfinite, "finite"),
     "speed_filter_hz": (lambda v: v > 0, "> 0 (inf for no filter)"),
-    "odometry_radius_error": (lambda v: math.isfinite(v) and abs(v) < 0.5, "finite and between -0.5 and 0.5"),
-    "odometry_track_error": (lambda v: math.isfinite(v) and abs(v) < 0.5, "finite and between -0.5 and 0.5"),
 }
+# The odometry's relative errors stay within +-ODOMETRY_ERROR_BOUND (the geometry > 0).
+ODOMETRY_ERROR_BOUND = 0.5
+_RULES.update({name: (lambda v: math.isfinite(v) and abs(v) < ODOMETRY_ERROR_BOUND,
+                      f"finite and between -{ODOMETRY_ERROR_BOUND} and {ODOMETRY_ERROR_BOUND}")
+               for name in ODOMETRY_FIELDS})
 _POSITIVE_RULE = (lambda v: math.isfinite(v) and v > 0, "finite and > 0")
 UNITS = {
     "control_rate": "Hz",

@@ -24,8 +24,9 @@ Spec (`UncertaintySpec`, hashable: it is part of the compiled program):
   constants, the supply and current limits, the gyro's and accelerometer's noise densities, the
   gyro's biases and the odometry calibration's residual errors) a `Spread` around the run's
   hardware, clipped like a positive parameter (delay and noise densities: kept >= 0; biases: not
-  clipped; odometry errors: kept within +-0.5; an infinite current limit stays infinite). The controller keeps its nominal hardware model. The loop rate, whether there are
-  motors or sensors, and the estimator's parameters are not drawn. With sensors, every sample
+  clipped; odometry errors: kept within +-0.5; an infinite current limit stays infinite). The
+  controller keeps its nominal hardware model. The loop rate, whether there are motors or
+  sensors, and the estimator's parameters are not drawn. With sensors, every sample
   also gets its own sensor-noise seed (`sensor_seed`).
 
 `--uncertainty 0.2` is `UncertaintySpec.default(0.2)`: +-20 % uniform on masses, inertias,
@@ -484,7 +485,8 @@ def clip_hardware(name: str, v, center):
     if name in ("gyro_bias_pitch", "gyro_bias_yaw"):
         return v  # a bias of either sign
     if name in hwm.ODOMETRY_FIELDS:
-        return jnp.clip(v, -0.5, 0.5)  # a relative error of either sign, the geometry kept > 0
+        # A relative error of either sign, the geometry kept > 0.
+        return jnp.clip(v, -hwm.ODOMETRY_ERROR_BOUND, hwm.ODOMETRY_ERROR_BOUND)
     return jnp.where(jnp.isfinite(center), jnp.maximum(v, POSITIVE_FLOOR * center), center)
 
 
