@@ -77,8 +77,9 @@ def test_odometry_starts_at_the_start_pose_on_a_robot_unlike_the_nominal(x64):
     # The figure eight starts at heading pi/4. On a robot whose wheel radius and track are not
     # the controller's (r0, b0), a heading read back from the wheels' absolute angles would be
     # theta0 r b0 / (r0 b): 0.17 rad wrong at t = 0 for a wheel 18 % small. The encoders count
-    # from the start, and the estimator adds the pose it is told.
-    cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0)
+    # from the start, and the estimator adds the pose it is told. (No gyro bias: the distance
+    # s carries r0 times the tilt estimate's error, which a bias moves from the first step on.)
+    cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_pitch=0.0)
     p = Params.paper()
     r0, b0 = p.wheel_radius, p.track / 2
     r, b = 0.82 * r0, 1.1 * b0  # the robot's own
@@ -229,9 +230,9 @@ def test_noise_is_a_function_of_seed_and_step_only(x64):
 
 
 # ------------------------------------------------------------- the estimator
-def _filter_run(cfg, hw, alpha, steps, n_robots, seed0=0):
-    """The estimator of n_robots robots at rest at tilt alpha for `steps` control steps: the
-    tilt estimate's error per step (steps, n_robots)."""
+def _filter_run(cfg, hw, alpha, steps, n_robots, seed0=0, tilt_error=0.0):
+    """The estimator of n_robots robots at rest at tilt alpha for `steps` control steps, started
+    at alpha + tilt_error: the tilt estimate's error per step (steps, n_robots)."""
     p = Params.paper()
     x = _rest(alpha, n=n_robots)
     seeds = jnp.arange(n_robots, dtype=jnp.uint32) + seed0
@@ -241,7 +242,7 @@ def _filter_run(cfg, hw, alpha, steps, n_robots, seed0=0):
     def run(hw1, x1):
         key = sensors.noise_key(hw1.sensor_seed)
         origin = sensors.encoder_origin(r, b, x1)
-        e0 = est.init(x1, (x1.v * 0, x1.v * 0))
+        e0 = est.init(x1, (x1.v * 0, x1.v * 0), tilt_error)
 
         def step(e, k):
             rd = sensors.read(cfg, hw1, r, b, p.gravity, x1, origin, key, k, T)
@@ -258,16 +259,45 @@ def test_complementary_filter_settles_at_tau_times_the_gyro_bias(x64):
     tau, bias = 0.5, 0.01
     cfg, hw = _hw(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_pitch=bias, tilt_filter_tau=tau)
     err = np.asarray(_filter_run(cfg, hw, 0.05, 2000, 1))[:, 0]  # 10 s = 20 time constants
-    assert err[0] == 0.0  # step 0 takes the accelerometer's tilt (exact here)
-    # From e_0 = 0 the error is e_n = tau b (1 - a^n): the documented steady error tau * b
-    # (5 mrad) approached geometrically. Exact but for float64 rounding over 2000 steps (1e-13).
+    # Started at the true tilt, the error after step n is e_n = tau b (1 - a^(n+1)): the
+    # documented steady error tau * b (5 mrad) approached geometrically. Exact but for float64
+    # rounding over 2000 steps (1e-13).
     n = np.arange(2000)
     a = tau / (tau + T)
-    np.testing.assert_allclose(err, est.steady_tilt_error(tau, bias) * (1 - a**n), rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(err, est.steady_tilt_error(tau, bias) * (1 - a ** (n + 1)), rtol=1e-10, atol=1e-15)
     assert err[-1] == pytest.approx(est.steady_tilt_error(tau, bias), rel=1e-8)  # e^-20 of transient left
     # Negative control: twice the bias doubles the error (the formula is not vacuous).
     err2 = np.asarray(_filter_run(cfg, hw._replace(gyro_bias_pitch=jnp.asarray(2 * bias)), 0.05, 2000, 1))[:, 0]
     assert err2[-1] == pytest.approx(2 * est.steady_tilt_error(tau, bias), rel=1e-8)
+    # Started settled (the rollout's start: x0's tilt plus tau b), the error is tau b from the
+    # first step on; started at the true tilt it is a T b there, 100 times less (negative control).
+    settled = np.asarray(_filter_run(cfg, hw, 0.05, 50, 1, tilt_error=est.steady_tilt_error(tau, bias)))[:, 0]
+    np.testing.assert_allclose(settled, est.steady_tilt_error(tau, bias), rtol=1e-12)
+    assert err[0] == pytest.approx(a * T * bias, rel=1e-12) and err[0] < 0.02 * settled[0]
+
+
+def test_rollout_starts_the_estimator_settled_at_the_start_tilt(x64):
+    # The rollout's estimator starts at x0's tilt plus the controller's tau times the robot's
+    # gyro bias (what a filter that ran before the controller engaged holds): on a robot at rest
+    # upright with noise-free sensors the estimate is tau b from the first control step on, the
+    # true tilt 0. (Started from the first accelerometer sample, as before, it was 0 at step 0.)
+    from tests.test_hardware import StepTorque
+    from twsbr_jax.sim.setup import make_setup
+    from twsbr_jax.sim.simulate import simulate
+
+    tau, bias = 0.25, 0.004
+    hw = hwm.realistic("paper").replace(gyro_noise_density=0.0, accel_noise_density=0.0, gyro_bias_pitch=bias,
+                                        tilt_filter_tau=tau, delay=0.0)
+    s = make_setup(Params.paper(), controller=StepTorque(), controller_params=0.0, duration=0.02, hardware=hw,
+                   dtype=jnp.float64, save_every=1)
+    tr = simulate(s).trajectory
+    seen = np.asarray(tr["measured"])[1:, 4]  # the estimate's alpha per control step (row 0: t = 0, none yet)
+    assert np.max(np.abs(np.asarray(tr["state"])[:, 4])) < 1e-12  # the robot stays upright at rest
+    np.testing.assert_allclose(seen, est.steady_tilt_error(tau, bias), rtol=1e-9)
+    # Negative control: a robot without gyro bias is estimated exactly.
+    tr0 = simulate(make_setup(Params.paper(), controller=StepTorque(), controller_params=0.0, duration=0.02,
+                              hardware=hw.replace(gyro_bias_pitch=0.0), dtype=jnp.float64, save_every=1)).trajectory
+    assert np.max(np.abs(np.asarray(tr0["measured"])[1:, 4])) < 1e-12
 
 
 @pytest.mark.slow  # 1-3 s on the shared host (the fast tier is at its budget)

@@ -5,8 +5,7 @@ the estimator parameters of `SetupData.hardware_nominal`, and the odometry's whe
 half track b0, `odometry_geometry`: the nominal ones, or the robot's as calibrated):
 
 - tilt: a complementary filter, alpha_k = a (alpha_{k-1} + T g_k) + (1 - a) alpha_acc,k, with
-  a = tau / (tau + T), g_k the gyro's pitch rate and alpha_acc = atan2(-accel_x, accel_z). The
-  first step takes the accelerometer's tilt alone (a = 0): the filter starts from gravity.
+  a = tau / (tau + T), g_k the gyro's pitch rate and alpha_acc = atan2(-accel_x, accel_z).
   With a gyro bias b and no other error the estimate settles at tau * b above the true tilt
   (e = a (e + T b) gives e = a T b / (1 - a) = tau b). With independent white noise of std
   s_g (gyro) and s_acc (accelerometer tilt, ~ accel noise / g) per sample, a robot at rest has
@@ -21,8 +20,12 @@ half track b0, `odometry_geometry`: the nominal ones, or the robot's as calibrat
   by the robot's true r b0 / (r0 b), a heading error at t = 0 on any robot not the nominal one.)
   omega and alpha_dot: the gyro's yaw and pitch rates; v = r0 ((w_R + w_L) / 2 + g_k).
 
-The estimator starts from the run's initial state x0 (pose, wheel rates: the controller is told
-where and how fast the robot starts), its tilt from the first accelerometer sample.
+The estimator starts from the run's initial state x0 (pose, tilt, wheel rates: the controller is
+told where and how fast the robot starts), as a filter that has run long enough to settle there:
+its tilt is x0's plus the steady bias error tau b. (Starting from one accelerometer sample, as
+before 2026-12-22, read the figure eight's start acceleration as a tilt: -7.5 mrad on the
+nominal robot at t = 0, a kick a real robot, whose filter runs before the controller engages,
+does not get.)
 """
 
 from __future__ import annotations
@@ -73,20 +76,21 @@ def odometry_geometry(hwc, hw: HardwareData, r, b, r_nominal, b_nominal):
     return r_nominal, b_nominal
 
 
-def init(x0: State, rates: tuple) -> EstimatorState:
-    """The estimator before step 0: x0's pose, the encoders at zero (they count from the start)
-    and wheel rates `rates` (the first accelerometer sample replaces the tilt)."""
+def init(x0: State, rates: tuple, tilt_error=0.0) -> EstimatorState:
+    """The estimator before step 0: x0's pose, its tilt plus `tilt_error` [rad] (a settled
+    filter's, `steady_tilt_error`), the encoders at zero (they count from the start) and wheel
+    rates `rates`."""
     zero = jnp.zeros_like(x0.s)
-    return EstimatorState(x0.alpha, zero, zero, rates[0], rates[1], x0.X, x0.Y, x0.s, x0.theta)
+    return EstimatorState(x0.alpha + tilt_error, zero, zero, rates[0], rates[1], x0.X, x0.Y, x0.s, x0.theta)
 
 
 def update(est: EstimatorState, rd: SensorReadings, hw_nom: HardwareData, r0, b0, period: float, first,
            x0: State):
     """(new EstimatorState, Estimate) after the readings `rd` of one control step; `first`:
-    whether this is step 0 (a bool scalar); x0: the run's start state, whose pose the odometry
+    whether this is step 0 (a bool scalar: the wheel rates have no previous sample yet); x0: the run's start state, whose pose the odometry
     adds to the encoders' counts since the start (an argument, not memory: it never changes)."""
     T = period
-    a = jnp.where(first, 0.0, hw_nom.tilt_filter_tau / (hw_nom.tilt_filter_tau + T))
+    a = hw_nom.tilt_filter_tau / (hw_nom.tilt_filter_tau + T)
     tilt_acc = jnp.arctan2(-rd.accel_x, rd.accel_z)
     tilt = a * (est.tilt + T * rd.gyro_pitch) + (1 - a) * tilt_acc
 

@@ -444,7 +444,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             history=tuple((zero_g,) * hwc.delay_slots for _ in range(3)) if hwc.delay_slots else (),
             max_abs_voltage=zero_g if hwc.motors else None,
             max_abs_current=zero_g if hwc.motors else None,
-            estimator=_estimator_start(consts, x0) if hwc.sensors else None,
+            estimator=_estimator_start(consts, x0, hw, hw_nom) if hwc.sensors else None,
             max_abs_voltage_demand=zero_g if hwc.motors else None,
             max_abs_current_demand=zero_g if hwc.motors else None,
         ),
@@ -473,10 +473,12 @@ def rollout(cfg: RolloutConfig, data: SetupData):
     return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
 
 
-def _estimator_start(consts, x0: State):
-    """The estimator before step 0: x0's pose and wheel rates, encoders at zero (control.estimator)."""
+def _estimator_start(consts, x0: State, hw, hw_nom):
+    """The estimator before step 0: x0's pose and wheel rates, encoders at zero, and x0's tilt
+    with the error a settled filter has: the controller's tau times the robot's gyro bias
+    (control.estimator)."""
     rates = hwm.wheel_rates(consts.r, consts.b, x0.omega, x0.v, x0.alpha_dot)
-    return est_mod.init(x0, rates)
+    return est_mod.init(x0, rates, est_mod.steady_tilt_error(hw_nom.tilt_filter_tau, hw.gyro_bias_pitch))
 
 
 def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int):
