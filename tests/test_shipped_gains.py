@@ -15,9 +15,14 @@ import pytest
 
 from twsbr_jax.benchmarks.shipped_gains import PROFILES, SEED
 from twsbr_jax.cli.main import main
+from twsbr_jax.model.hardware import realistic
 
+RUNS = Path(__file__).parent.parent / "benchmarks/results/tuned_realistic_runs"
 # A gain set tuned by the shipped recipe that does not beat the default gains (the negative control).
-WORSE = Path(__file__).parent.parent / "benchmarks/results/tuned_realistic_runs/lr01_from_default_gains.json"
+WORSE = RUNS / "lr01_from_default_gains.json"
+# The shipped set before its last run, which was tuned against the full 12 V (the negative control
+# of the supply check).
+NO_MARGIN = RUNS / "run2_gains.json"
 
 
 def _study(gains, tmp_path, samples=64):
@@ -39,7 +44,7 @@ def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tmp_path):
     nominal = _study("tuned-nominal", tmp_path)
     assert np.mean(nominal["status"] == 0) < 0.5
     # The shipped set tracks these robots better than the default gains (p95 of the error after
-    # 5 s: 0.51 of the default gains' over the benchmark's 1 024 robots; a bound of 0.75 leaves
+    # 5 s: 0.50 of the default gains' over the benchmark's 1 024 robots; a bound of 0.75 leaves
     # room for 64 robots' sampling spread). Negative control: a set tuned by the same recipe at
     # learning rate 0.1 from the default gains (held-out p95 62.1 against 53.2 mm) fails it.
     default = _study("default", tmp_path)
@@ -48,3 +53,22 @@ def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tmp_path):
            for name, s in (("tuned", tuned), ("default", default), ("worse", worse))}
     assert p95["tuned"] < 0.75 * p95["default"], p95
     assert not p95["worse"] < 0.75 * p95["default"], p95
+
+
+@pytest.mark.slow
+def test_shipped_tuned_gains_ask_no_more_than_the_supply(tmp_path):
+    # The paper's realistic profile has a 12 V supply and a 5 A driver. What the controller asks
+    # before they limit it stays within both on these 64 fresh robots (on the benchmark's 1 024:
+    # 11.87 V and 1.04 A at most). The demand is mostly back-EMF: the figure eight's fastest
+    # wheel turns at 9.4 rad/s on the nominal robot, 8.5 V through Kb N = 0.9 V s/rad, and up to
+    # 10.6 V on a robot whose wheels are 20 % small, so the gains have about 1.4 V for torque there.
+    profile = realistic("paper")
+    supply, driver = profile.voltage_limit, profile.current_limit
+    assert (supply, driver) == (12.0, 5.0)  # the numbers this comment and the benchmark quote
+    tuned = _study("tuned", tmp_path)
+    assert np.max(tuned["max_abs_voltage_demand_V"]) <= supply, np.max(tuned["max_abs_voltage_demand_V"])
+    assert np.max(tuned["max_abs_current_demand_A"]) <= driver
+    # Negative control: the set tuned against the full 12 V (run 2 of the chain) asks more than
+    # the supply of two of these robots (12.06 V at most).
+    no_margin = _study(str(NO_MARGIN), tmp_path)
+    assert np.max(no_margin["max_abs_voltage_demand_V"]) > supply
