@@ -4,6 +4,7 @@ No timing assertions: speed is reported as ratios in bench.json, never tested.
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,6 +222,12 @@ def test_gain_frontier_ends_are_the_shipped_sets_and_bad_steps_are_refused(capsy
             main(["--steps", bad])
         assert e.value.code == 2
     assert "--steps" in capsys.readouterr().err
+    # --to: another set at t = 1 (here the ideal robot's CVaR set), a missing file refused.
+    other = Path(__file__).parent.parent / "benchmarks/results/tune_figure8_cvar/gains.json"
+    np.testing.assert_allclose(interpolated(1.0, str(other))["kp"], json.loads(other.read_text())["kp"], rtol=1e-12)
+    with pytest.raises(SystemExit) as e:
+        main(["--to", "nowhere.json"])
+    assert e.value.code == 2 and "'nowhere.json'" in capsys.readouterr().err
 
 
 def test_two_robot_tuning_refuses_bad_options_before_any_work(capsys):
