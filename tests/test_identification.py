@@ -170,10 +170,18 @@ def test_identify_figure8_log_of_another_robot(tmp_path):
     # so "within 3 of them" holds on 14 to 17 of the 20 seeds (docs/identification.md).
     b, b_true = est["gyro_bias_pitch"], truth["gyro_bias_pitch"]
     assert abs(b - b_true) < 0.1 * b_true, (b, se["gyro_bias_pitch"])
-    # Negative controls: a gyro without bias and the preset's 0.005 rad/s are both far outside
-    # it (the check can fail), and the truth lies far outside 3 white-residual Gauss-Newton errors
-    # (they understate the errors of this coloured residual: the sandwich is needed).
-    assert abs(0.0 - b) > 0.1 * b_true and abs(0.005 - b) > 0.1 * b_true
+    # Negative control: the log of the same robot with the preset's bias (0.005 rad/s) is fitted
+    # far from 0.008, so the 10 % check can fail (the bound is a statement about this log, not a
+    # window every fit lands in).
+    log2 = _simulate_log(tmp_path / "sim2", "figure8", "--param", f"body_mass={truth['body_mass']}",
+                         "--param", f"com_height={truth['com_height']}", "--hw-param", "gyro_bias_pitch=0.005")
+    assert main(["identify", "--data", str(log2), "--scenario", "figure8", "--hardware", "realistic", "--no-plots",
+                 "--fit", "body_mass,com_height,gyro_bias_pitch", "--out", str(tmp_path / "id2")]) == 0
+    b2 = json.loads((tmp_path / "id2" / "identified.json").read_text())["estimates"]["gyro_bias_pitch"]
+    assert not abs(b2 - b_true) < 0.1 * b_true, b2
+    assert abs(b2 - 0.005) < 0.1 * 0.005, b2  # ... and lands at its own truth
+    # The truth lies far outside 3 white-residual Gauss-Newton errors (they understate the errors
+    # of this coloured residual: the sandwich is needed).
     gn = rec["std_errors_gauss_newton"]["gyro_bias_pitch"]
     assert abs(b - b_true) > 3 * gn
     assert se["gyro_bias_pitch"] > 5 * gn

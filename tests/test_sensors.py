@@ -276,6 +276,7 @@ def test_complementary_filter_settles_at_tau_times_the_gyro_bias(x64):
     assert err[0] == pytest.approx(a * T * bias, rel=1e-12) and err[0] < 0.02 * settled[0]
 
 
+@pytest.mark.slow  # two float64 realistic rollouts to compile (8-16 s): the fast tier is at its budget
 def test_rollout_starts_the_estimator_settled_at_the_start_tilt(x64):
     # The rollout's estimator starts at x0's tilt plus the controller's tau times the robot's
     # gyro bias (what a filter that ran before the controller engaged holds): on a robot at rest
@@ -290,6 +291,13 @@ def test_rollout_starts_the_estimator_settled_at_the_start_tilt(x64):
                                         tilt_filter_tau=tau, delay=0.0)
     s = make_setup(Params.paper(), controller=StepTorque(), controller_params=0.0, duration=0.02, hardware=hw,
                    dtype=jnp.float64, save_every=1)
+    # The controller's own numbers (hardware_nominal) differ from the robot's: its filter's tau
+    # is 0.25 s and it believes in no bias, while the robot's gyro has 0.004 rad/s and the robot's
+    # copy of tau says 1 s. The start is the controller's tau times the robot's bias: 1 mrad
+    # (the robot's tau would give 4 mrad, the controller's bias 0).
+    robot_hw = s.data.hardware._replace(tilt_filter_tau=jnp.asarray(1.0))
+    ctrl_hw = s.data.hardware._replace(gyro_bias_pitch=jnp.asarray(0.0))
+    s = s._replace(data=s.data._replace(hardware=robot_hw, hardware_nominal=ctrl_hw))
     tr = simulate(s).trajectory
     seen = np.asarray(tr["measured"])[1:, 4]  # the estimate's alpha per control step (row 0: t = 0, none yet)
     assert np.max(np.abs(np.asarray(tr["state"])[:, 4])) < 1e-12  # the robot stays upright at rest

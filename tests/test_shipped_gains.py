@@ -40,13 +40,14 @@ def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tmp_path):
     assert np.all(tuned["status"] == 0), np.bincount(tuned["status"])
     # Negative control: the same 64 robots are hard enough that the gains tuned for the ideal
     # nominal robot lose most of them (none of 1 024 stay up in the benchmark; the default gains
-    # keep 99.2 %), so the check above can fail.
+    # keep 99.3 %), so the check above can fail.
     nominal = _study("tuned-nominal", tmp_path)
     assert np.mean(nominal["status"] == 0) < 0.5
     # The shipped set tracks these robots better than the default gains (p95 of the error after
     # 5 s: 0.50 of the default gains' over the benchmark's 1 024 robots; a bound of 0.75 leaves
     # room for 64 robots' sampling spread). Negative control: a set tuned by the same recipe at
-    # learning rate 0.1 from the default gains (held-out p95 62.1 against 53.2 mm) fails it.
+    # learning rate 0.1 from the default gains (held-out p95 62.1 against 53.2 mm when it was tuned,
+    # before the estimator started settled) fails it.
     default = _study("default", tmp_path)
     worse = _study(str(WORSE), tmp_path)
     p95 = {name: np.percentile(s["max_position_error_after_settle_m"][s["status"] == 0], 95)

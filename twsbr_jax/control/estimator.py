@@ -87,8 +87,9 @@ def init(x0: State, rates: tuple, tilt_error=0.0) -> EstimatorState:
 def update(est: EstimatorState, rd: SensorReadings, hw_nom: HardwareData, r0, b0, period: float, first,
            x0: State):
     """(new EstimatorState, Estimate) after the readings `rd` of one control step; `first`:
-    whether this is step 0 (a bool scalar: the wheel rates have no previous sample yet); x0: the run's start state, whose pose the odometry
-    adds to the encoders' counts since the start (an argument, not memory: it never changes)."""
+    whether this is step 0 (a bool scalar: the wheel rates have no previous sample yet);
+    x0: the run's start state, whose pose the odometry adds to the encoders' counts since the
+    start (an argument, not memory: it never changes)."""
     T = period
     a = hw_nom.tilt_filter_tau / (hw_nom.tilt_filter_tau + T)
     tilt_acc = jnp.arctan2(-rd.accel_x, rd.accel_z)
