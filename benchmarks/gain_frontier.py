@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from twsbr_jax.benchmarks.shipped_gains import study
-from twsbr_jax.cli.options import SHIPPED_GAINS
+from twsbr_jax.cli.options import gains_path
 
 
 def interpolated(t: float, to: str = "tuned-nominal") -> dict:
     """The gains JSON of g(t) (t = 0: `tuned`, t = 1: `to`, a shipped name or a gains file)."""
-    a, b = (json.loads(Path(SHIPPED_GAINS.get(k, k)).read_text()) for k in ("tuned", to))
+    a, b = (json.loads(Path(gains_path(k)).read_text()) for k in ("tuned", to))
     g = {k: np.exp((1 - t) * np.log(np.asarray(a[k], float)) + t * np.log(np.asarray(b[k], float))).tolist()
          for k in a if k != "meta"}
     g["meta"] = {"note": f"log-space interpolation t = {t} between tuned (0) and {to} (1)"}
@@ -48,7 +48,8 @@ def main(argv=None) -> int:
     p.add_argument("--to", default="tuned-nominal", help="the gain set at t = 1: tuned-nominal or a gains file")
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     a = p.parse_args(argv)
-    if a.to != "tuned-nominal" and not Path(a.to).is_file():
+    other_end = a.to != "tuned-nominal"  # a gains file at t = 1: more columns, its own output file
+    if other_end and not Path(a.to).is_file():
         p.error(f"--to {a.to!r} must be tuned-nominal or an existing gains file")
     try:
         steps = [float(s) for s in a.steps.split(",")]
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
                    "realistic_success_rate": real["success_rate"], "realistic_p95_m": real["p95_m"],
                    "realistic_samples_asking_over_the_limits": real["samples_asking_over_the_limits"],
                    "realistic_nominal_error_m": real["nominal_max_error_after_settle_m"]}
-            if a.to != "tuned-nominal":
+            if other_end:
                 row |= {"realistic_p50_m": real["p50_m"], "realistic_max_voltage_asked_V": real["max_abs_voltage_demand_V"],
                         "ideal_p95_m": ideal["p95_m"]}
             rows.append(row)
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
     from twsbr_jax.io import write_json_atomic
 
     to = Path(a.to)
-    name = "gain_frontier.json" if a.to == "tuned-nominal" else \
+    name = "gain_frontier.json" if not other_end else \
         f"gain_frontier_{to.parent.name if to.stem == 'gains' else to.stem}.json"
     write_json_atomic(out / name, {"rows": rows, "samples": a.samples, "to": a.to, "doc": __doc__})
     return 0

@@ -34,9 +34,14 @@ def _study(gains, tmp_path, samples=64):
     return np.load(out / "samples.npz")
 
 
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    """The shipped set's study of the 64 robots, run once for both tests."""
+    return _study("tuned", tmp_path_factory.mktemp("tuned"))
+
+
 @pytest.mark.slow
-def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tmp_path):
-    tuned = _study("tuned", tmp_path)
+def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tuned, tmp_path):
     assert np.all(tuned["status"] == 0), np.bincount(tuned["status"])
     # Negative control: the same 64 robots are hard enough that the gains tuned for the ideal
     # nominal robot lose most of them (none of 1 024 stay up in the benchmark; the default gains
@@ -57,7 +62,7 @@ def test_shipped_tuned_gains_keep_fresh_realistic_robots_up(tmp_path):
 
 
 @pytest.mark.slow
-def test_shipped_tuned_gains_ask_no_more_than_the_supply(tmp_path):
+def test_shipped_tuned_gains_ask_no_more_than_the_supply(tuned, tmp_path):
     # The paper's realistic profile has a 12 V supply and a 5 A driver. What the controller asks
     # before they limit it stays within both on these 64 fresh robots (on the benchmark's 1 024:
     # 11.87 V and 1.04 A at most). The demand is mostly back-EMF: the figure eight's fastest
@@ -66,7 +71,6 @@ def test_shipped_tuned_gains_ask_no_more_than_the_supply(tmp_path):
     profile = realistic("paper")
     supply, driver = profile.voltage_limit, profile.current_limit
     assert (supply, driver) == (12.0, 5.0)  # the numbers this comment and the benchmark quote
-    tuned = _study("tuned", tmp_path)
     assert np.max(tuned["max_abs_voltage_demand_V"]) <= supply, np.max(tuned["max_abs_voltage_demand_V"])
     assert np.max(tuned["max_abs_current_demand_A"]) <= driver
     # Negative control: the set tuned against the full 12 V (run 2 of the chain) asks more than
