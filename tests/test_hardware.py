@@ -406,24 +406,21 @@ def _worker(tmp_path, name, *extra):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not _cpu_has_fma(), reason="needs an x86-64 CPU with FMA (the bits then depend on the code's shape)")
-def test_negative_control_without_whole_vectors_and_blocks_the_batch_changes_last_bits(hw_sweeps, tmp_path):
-    """Why the montecarlo programs run whole vectors and fixed blocks (programs.py): with XLA:CPU's
-    fused multiply-adds on, (1) 8 robots per device (half an AVX-512 vector) and (2) 2048 robots
-    per device in one block (the rollout loop then past XLA's one-function threshold) give other
-    last float32 bits than the same samples in the chunks above (measured: up to 3430 of 4096
-    samples differ in a metric). Without FMAs (`--xla_cpu_max_isa=AVX`) no batch shape changed a
-    bit (measured before the blocks existed: docs/montecarlo.md, "Reproducibility")."""
+def test_negative_control_without_whole_vectors_the_batch_changes_last_bits(hw_sweeps, tmp_path):
+    """Why the montecarlo programs run whole vectors (programs.py): with XLA:CPU's fused
+    multiply-adds on, 8 robots per device (half an AVX-512 vector) give other last float32 bits
+    than the same samples in the chunks above. (2048 robots per device in one block, past XLA's
+    one-function threshold, used to as well: up to 3430 of 4096 samples differed. Since a control
+    period's integration steps are a loop of their own they agree with blocks of 256, measured
+    over all 2048 samples, so that is no longer a negative control.) Without FMAs
+    (`--xla_cpu_max_isa=AVX`) no batch shape changed a bit (measured before the blocks existed:
+    docs/montecarlo.md, "Reproducibility")."""
     _, runs = hw_sweeps
     ref = runs[32].samples
     keys = [k for k in ref if np.issubdtype(ref[k].dtype, np.floating)]
-
-    def differ(out):
-        return [k for k in keys if not np.array_equal(out[k][:len(ref[k])], ref[k][:len(out[k])], equal_nan=True)]
-
     half_vector = _worker(tmp_path, "half", "--devices", 2, "--samples", 32, "--chunk", 16, "--min-local", 8)
-    assert differ(half_vector), "8 robots per device agreed: whole vectors are not what makes them agree"
-    one_block = _worker(tmp_path, "block", "--devices", 1, "--samples", 2048, "--chunk", 2048, "--robot-block", 4096)
-    assert differ(one_block), "2048 robots in one block agreed: the blocks are not what makes them agree"
+    differ = [k for k in keys if not np.array_equal(half_vector[k], ref[k][:len(half_vector[k])], equal_nan=True)]
+    assert differ, "8 robots per device agreed: whole vectors are not what makes them agree"
 
 
 @pytest.mark.slow

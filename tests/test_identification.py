@@ -262,12 +262,18 @@ def test_every_fittable_field_has_an_excitation_hint():
 
 @pytest.mark.slow
 def test_torques_in_millinewton_metres_are_a_units_error_and_an_excite_log_is_identified(tmp_path, capsys):
-    """A 5 s excite log of the robot of the figure-eight test: identified (the negative control
+    """A 20 s excite log of the robot of the figure-eight test: identified (the negative control
     of the units error, and a log the hint's scenario gives); the same log with its torques in
-    mN m reads 1000x the replay's torques: exit 2 naming the column, no result."""
+    mN m reads 1000x the replay's torques: exit 2 naming the column, no result.
+
+    20 s, not 5: the 5 s sandwich errors understate the scatter (docs/identification.md), and a
+    5 s excite log's body mass moved from 2.5 to 3.8 of its errors (2.940 -> 2.966 kg, error
+    0.024 kg) with nothing but rounding-level changes of the simulation (2026-12-22). The 20 s
+    errors cover: 19 of 20 seeds at 95 % (benchmarks/results/identify_coverage_excite_20s.json)."""
     from twsbr_jax.cli.main import main
 
-    log = _simulate_log(tmp_path / "sim", "excite", "--param", "body_mass=2.875", "--param", "com_height=0.315")
+    log = _simulate_log(tmp_path / "sim", "excite", "--param", "body_mass=2.875", "--param", "com_height=0.315",
+                        "--duration", "20")
     base = ["identify", "--scenario", "excite", "--hardware", "realistic", "--fit", "body_mass,com_height", "--no-plots"]
     assert main([*base, "--data", str(log), "--out", str(tmp_path / "id")]) == 0
     rec = json.loads((tmp_path / "id" / "identified.json").read_text())

@@ -29,8 +29,11 @@ DEFAULT_CHUNK_PER_DEVICE = 2048
 # other places than in a loop whose kernels are launched one by one. Measured on the 2-core
 # AVX-512 machine (realistic profile, 0.5 s, FMAs on, tests/mc_worker.py): per-device batches of
 # 16, 32, 48, 64, 128, 512 and 1024 agree bit for bit, while 8 (half a vector) and 2048 or 4096
-# in one block (past the one-function threshold) differ in the last float32 bit of up to 3430 of
-# 4096 samples.
+# in one block (past the one-function threshold) differed in the last float32 bit of up to 3430
+# of 4096 samples. Since a control period's integration steps are a loop of their own (sim/scan.py,
+# 2026-12-22), 2048 robots in one block agree with blocks of 256 (measured, realistic and ideal
+# experiments of tests/mc_worker.py): the integration's loop stays under the threshold. The
+# blocks stay, as the guard for a step loop that does not.
 MIN_LOCAL_BATCH = 16
 ROBOT_BLOCK = 256
 

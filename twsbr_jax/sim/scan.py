@@ -187,33 +187,83 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
         driven = [None] * S
 
     max_v, max_i, max_id = hcarry.max_abs_voltage, hcarry.max_abs_current, hcarry.max_abs_current_demand
-    xn = x
-    n_min, ratio_sq = None, None
-    for j in range(S):
-        cmd = per_step[j]
+
+    def substep(xj, tj, cmd, drv):
+        """One integration step from xj at tj with the held command: (state, contact's smallest
+        normal force and squared friction ratio at its start, with motors: largest |voltage|,
+        largest |current| asked, squared torque the driver cut)."""
+        motor = None
         if hwc.motors:
             volts = (hwm.applied_voltage(hw, cmd[0]), hwm.applied_voltage(hw, cmd[1]))
-            accel = _motor_accel(consts, hw, disturbance, volts, driven[j])
-            wr, wl = hwm.wheel_rates(consts.r, consts.b, xn.omega, xn.v, xn.alpha_dot)
+            accel = _motor_accel(consts, hw, disturbance, volts, drv)
+            wr, wl = hwm.wheel_rates(consts.r, consts.b, xj.omega, xj.v, xj.alpha_dot)
             amps = (jnp.abs(hwm.current_demand(hw, volts[0], wr)), jnp.abs(hwm.current_demand(hw, volts[1], wl)))
-            if driven[j] is not None:  # outputs off: no voltage applied, no current
-                volts = tuple(jnp.where(driven[j], v, 0.0) for v in volts)
-                amps = tuple(jnp.where(driven[j], a, 0.0) for a in amps)
-            asked = jnp.maximum(*amps)
-            max_v = jnp.maximum(max_v, jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])))
-            max_i = jnp.maximum(max_i, jnp.minimum(asked, hw.current_limit))  # |clip(i)| = min(|i|, limit)
-            max_id = jnp.maximum(max_id, asked)
-            # ... and each ampere the driver cuts is N Kt of wheel torque (averaged over the substeps).
+            if drv is not None:  # outputs off: no voltage applied, no current
+                volts = tuple(jnp.where(drv, v, 0.0) for v in volts)
+                amps = tuple(jnp.where(drv, a, 0.0) for a in amps)
+            # ... and each ampere the driver cuts is N Kt of wheel torque.
             per_amp = hw.gear_ratio * hw.torque_constant
-            undelivered_sq = undelivered_sq + sum(
-                (jnp.maximum(a - hw.current_limit, 0.0) * per_amp) ** 2 for a in amps) / S
+            cut_sq = sum((jnp.maximum(a - hw.current_limit, 0.0) * per_amp) ** 2 for a in amps)
+            motor = (jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])), jnp.maximum(*amps), cut_sq)
         else:
             accel = _plant_accel(cfg, plant, disturbance, cmd, consts)
-        tj, xj = t + j * dt, xn
         xn, acc = step_and_accel(accel, tj, xj, dt)
         nj, rj = _contact(kc, disturbance, tj, xj, acc)  # as in the ideal path (rollout)
-        n_min, ratio_sq = (nj, rj) if j == 0 else (jnp.minimum(n_min, nj), jnp.maximum(ratio_sq, rj))
+        return xn, nj, rj, motor
+
+    acc0 = (None, None, max_v, max_i, max_id, undelivered_sq)
+    xn, acc = _over_substeps(cfg, substep, lambda c, o: _fold_substep(hw, S, c, o), x, acc0, t, per_step, driven)
+    n_min, ratio_sq, max_v, max_i, max_id, undelivered_sq = acc
     return xn, HardwareCarry(history, max_v, max_i, None, max_vd, max_id), n_min, ratio_sq, undelivered_sq
+
+
+def _fold_substep(hw, S: int, acc, out):
+    """The period's running (n_min, ratio_sq, max_v, max_i, max_id, undelivered_sq) after one
+    substep's `out` = (state, n, ratio_sq, motor) (`motor` None without motors, whose four
+    running values then stay None). n_min and ratio_sq start as None: the first substep's own."""
+    n_min, ratio_sq, max_v, max_i, max_id, und = acc
+    _, nj, rj, motor = out
+    if n_min is not None:
+        nj, rj = jnp.minimum(n_min, nj), jnp.maximum(ratio_sq, rj)
+    if motor is not None:
+        v_abs, asked, cut_sq = motor
+        max_v = jnp.maximum(max_v, v_abs)
+        max_i = jnp.maximum(max_i, jnp.minimum(asked, hw.current_limit))  # |clip(i)| = min(|i|, limit)
+        max_id = jnp.maximum(max_id, asked)
+        und = und + cut_sq / S  # averaged over the substeps
+    return nj, rj, max_v, max_i, max_id, und
+
+
+def _over_substeps(cfg: RolloutConfig, substep, fold, x, acc, t, per_step, driven):
+    """The control period's S integration steps: x through substep(x_j, t_j, per_step[j],
+    driven[j]), t_j = t + j dt, folding each one's outputs into `acc` with fold(acc, out).
+
+    S = 1: one call. S > 1: a `lax.scan` over j, its body one integration step, under
+    `jax.checkpoint` when the rollout rematerializes (`cfg.checkpoint`). Unrolled, the S steps
+    made one loop body S times larger: on the paper robot's 200 Hz profile (S = 5) its
+    value_and_grad compiled in 62 s and ran 8.4 times its forward pass (measured 2026-12-22,
+    docs/performance.md, "A control period's integration steps")."""
+    S, dt = cfg.substeps, cfg.dt
+    if S == 1:
+        out = substep(x, t, per_step[0], driven[0])
+        return out[0], fold(acc, out)
+    # t_j - t as python's j * dt, so that t_j is the float the unrolled steps computed.
+    offsets = jnp.asarray([j * dt for j in range(S)], jnp.result_type(t))
+    commands = tuple(jnp.stack(c) for c in zip(*per_step))
+    # A loop carry needs values: the smallest normal force from +max, the largest ratio from -inf.
+    zero = jnp.zeros_like(x.alpha)
+    acc = (zero + jnp.finfo(zero.dtype).max, zero - jnp.inf) + tuple(acc[2:])
+    driven = None if driven[0] is None else jnp.stack(driven)
+    if cfg.checkpoint:
+        substep = jax.checkpoint(substep, prevent_cse=False)  # inside a scan: safe (JAX docs)
+
+    def body(c, xs):
+        off, cmd, drv = xs
+        out = substep(c[0], t + off, cmd, drv)
+        return (out[0], fold(c[1], out)), None
+
+    (x, acc), _ = jax.lax.scan(body, (x, acc), (offsets, commands, driven))
+    return x, acc
 
 
 def _motor_accel(consts, hw, disturbance: Disturbance, volts, driven=None):
@@ -319,32 +369,47 @@ def rollout(cfg: RolloutConfig, data: SetupData):
         t = k.astype(dtype) * tc
         s_d, x_d, y_d = carry.ref_int
         ref = row.sample._replace(s=s_d, X=x_d, Y=y_d)
-        seen, est_state = x, None
-        if hwc.sensors:
-            # The sensors read the true state; the controller sees only the estimate.
-            rd = sensors.read(hwc, hw, consts.r, consts.b, plant.gravity, x, encoder_origin, noise_key, k, tc)
-            # x0: the start state as the carry starts from it (cast and batched below, before the scan).
-            est_state, estimate = est_mod.update(carry.hw.estimator, rd, hw_nom, r_odo, b_odo, tc, k == 0, x0)
-            seen = State(*(materialize(v) for v in estimate.state))
-        meas = disturbance.measure(seen, k) if cfg.sensor_noise else seen
-        out = ctrl.step(cparams, meas, ref, carry.controller, tc)
-        u = tuple(materialize(jnp.asarray(ui, dtype)) for ui in out.command)
+
+        def control_law(x, k, ref, est, cstate):
+            seen, est_state, rates = x, None, None
+            if hwc.sensors:
+                # The sensors read the true state; the controller sees only the estimate.
+                rd = sensors.read(hwc, hw, consts.r, consts.b, plant.gravity, x, encoder_origin, noise_key, k, tc)
+                # x0: the start state as the carry starts from it (cast and batched below, before the scan).
+                est_state, estimate = est_mod.update(est, rd, hw_nom, r_odo, b_odo, tc, k == 0, x0)
+                seen = State(*(materialize(v) for v in estimate.state))
+                rates = estimate.wheel_rates
+            meas = disturbance.measure(seen, k) if cfg.sensor_noise else seen
+            out = ctrl.step(cparams, meas, ref, cstate, tc)
+            u = tuple(materialize(jnp.asarray(ui, dtype)) for ui in out.command)
+            return u, out, est_state, meas, rates
+
+        if cfg.checkpoint and cfg.substeps > 1:
+            # Several integration steps per control period: the law and each integration step
+            # are rematerialized apart (the steps in `_over_substeps`), and the period as a whole
+            # is not (`_segmented_scan`), so reverse mode evaluates the integration steps twice
+            # rather than three times. Per-step rematerialization of the whole period measured
+            # 4.3 times the forward pass against 3.7 this way (2026-12-22); at one step per
+            # period the whole step's rematerialization is the faster (3.3 against 4.9).
+            control_law = jax.checkpoint(control_law, prevent_cse=False)
+        u, out, est_state, meas, rates = control_law(x, k, ref, carry.hw.estimator if hwc.sensors else None,
+                                                     carry.controller)
         if hwc.is_ideal:
             accel = _plant_accel(cfg, plant, disturbance, u, consts)
-            xn = x
-            n_min, ratio_sq = None, None
-            for j in range(cfg.substeps):
-                tj = t + j * cfg.dt
-                xj = xn
+
+            def substep(xj, tj, cmd, drv):
                 xn, acc = step_and_accel(accel, tj, xj, cfg.dt)
                 # Wheel contact at the start of every integration step, from the accelerations the
                 # step computed there (docs/model.md, "Wheel contact").
-                nj, rj = _contact(kc, disturbance, tj, xj, acc)
-                n_min, ratio_sq = (nj, rj) if j == 0 else (jnp.minimum(n_min, nj), jnp.maximum(ratio_sq, rj))
+                return (xn,) + _contact(kc, disturbance, tj, xj, acc) + (None,)
+
+            acc0 = (None,) * 6
+            xn, acc = _over_substeps(cfg, substep, lambda c, o: _fold_substep(None, cfg.substeps, c, o), x, acc0, t,
+                                     [u] * cfg.substeps, [None] * cfg.substeps)
+            n_min, ratio_sq = acc[:2]
             hw_new = ()
             undelivered_sq = None
         else:
-            rates = estimate.wheel_rates if hwc.sensors else None
             xn, hw_new, n_min, ratio_sq, undelivered_sq = _hardware_substeps(
                 cfg, plant, nominal, disturbance, consts, kc, hw, hw_nom, step_and_accel, u, meas, x, t, k, carry.hw, rates)
             hw_new = hw_new._replace(estimator=est_state)
@@ -470,7 +535,8 @@ def rollout(cfg: RolloutConfig, data: SetupData):
 
         final, recs = jax.lax.scan(block, carry0, None, length=n_rec // per)
         return final, jax.tree.map(lambda a: a.reshape((n_rec,) + a.shape[2:]), recs)
-    return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint), None
+    return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint,
+                           remat_steps=cfg.substeps == 1), None
 
 
 def _estimator_start(consts, x0: State, hw, hw_nom):
@@ -481,18 +547,19 @@ def _estimator_start(consts, x0: State, hw, hw_nom):
     return est_mod.init(x0, rates, est_mod.steady_tilt_error(hw_nom.tilt_filter_tau, hw.gyro_bias_pitch))
 
 
-def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int):
+def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int, remat_steps: bool = True):
     """`steps` applications of `step`, in segments that share one reference table.
 
     checkpoint 0: segments of REF_BLOCK steps (or fewer: a divisor of `steps` when there is a
     good one, so that no remainder segment is compiled as a second copy of the step).
     checkpoint >= 1: every step is rematerialized under `jax.checkpoint` (reverse mode keeps a
-    step's carry, not its hundreds of intermediates); checkpoint k > 1 also makes each segment of
+    step's carry, not its hundreds of intermediates), unless `remat_steps` is False (a step of
+    several integration steps rematerializes its parts itself: `rollout`); checkpoint k > 1 also makes each segment of
     k steps a `jax.checkpoint`, whose boundary carries alone are kept across the horizon (its
     reference table is computed outside that checkpoint: kept, not recomputed, in the backward
     pass). Same forward values in every case.
     """
-    if checkpoint:
+    if checkpoint and remat_steps:
         # prevent_cse=False is safe inside a scan (JAX docs) and lets XLA share work across steps.
         step = jax.checkpoint(step, prevent_cse=False)
     segment = checkpoint if checkpoint > 1 else _block_size(steps)
