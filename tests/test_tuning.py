@@ -389,6 +389,33 @@ def test_robots_split_over_devices_give_the_same_objective_gradient_and_residual
 
 
 @pytest.mark.slow
+def test_first_order_steps_on_robots_split_over_devices_compile_once():
+    """With the robots split over two devices, Adam's and L-BFGS's jitted steps return z and the
+    optimiser state replicated over them; fed back, they must hit the step's compile cache
+    (first_order._Optax._placed puts the start there). Negative control: the start as plain
+    arrays, as before, makes the second step compile again."""
+    if jax.local_device_count() < 2:
+        pytest.skip("needs two host devices (twsbr_jax exposes one per core)")
+    from tuning.methods import make_method
+
+    pr = Problem(ProblemSpec(objective="cvar", samples=4, val_samples=2, duration=0.1))
+    assert pr.robots_split and pr.mesh.size == 2
+    z0 = np.zeros(pr.gmap.size)
+    for name in ("adam", "lbfgs"):
+        m = make_method(name, pr, 3)
+        st = m.init(z0)
+        for _ in range(3):
+            st, _ = m.step(st)
+        assert m._step._cache_size() == 1, (name, m._step._cache_size())
+    m = make_method("adam", pr, 3, lr=0.2)  # another cache key: a step compiled afresh
+    z = jnp.asarray(z0, pr.dtype)
+    st = {"z": z, "state": m.opt.init(z)}  # not placed
+    for _ in range(2):
+        st, _ = m.step(st)
+    assert m._step._cache_size() == 2
+
+
+@pytest.mark.slow
 def test_nominal_robot_splits_jacobian_tangents_and_population_over_devices(x64):
     """One robot cannot be split over the devices: TRF's Jacobian tangents and CMA-ES's
     population are, padded when uneven (11 tangents, 5 gain vectors on 2 devices). The same

@@ -25,7 +25,18 @@ class _Optax:
 
     def init(self, z0):
         z = jnp.asarray(z0, self.pr.dtype)
-        return {"z": z, "state": _strong(self.opt.init(z))}
+        return self._placed({"z": z, "state": _strong(self.opt.init(z))})
+
+    def _placed(self, st):
+        """z and the optimiser's state replicated over the devices where the robots are split
+        over them, as the step returns them: a jitted step fed its own outputs after arrays of
+        another placement would compile a second time (shardings are part of its cache key):
+        19 s of a 3-iteration realistic tune, 85 s before the substep loop (measured 2026-12-22)."""
+        if not self.pr.robots_split:
+            return st
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        return jax.device_put(st, NamedSharding(self.pr.mesh, PartitionSpec()))
 
     def warmup(self, st):
         jax.block_until_ready(self._step(st["z"], st["state"]))
@@ -35,7 +46,7 @@ class _Optax:
         z, state, v, gn, evals = self._step(z0, st["state"])
         jax.block_until_ready(z)
         if not _finite(z):  # never let a non-finite point through; restart the optimiser's memory
-            z, state = z0, _strong(self.opt.init(z0))
+            z, state = z0, self._placed({"s": _strong(self.opt.init(z0))})["s"]
         # the loss and gradient are those at the point before the update
         return {"z": z, "state": _strong(state)}, dict(
             z=np.asarray(z0), loss=float(v), grad_norm=float(gn), done=False,
@@ -47,8 +58,8 @@ class _Optax:
     def load(self, d, z0):
         st = self.init(d["z"])
         treedef = jax.tree.structure(st["state"])
-        return {"z": jnp.asarray(d["z"], self.pr.dtype),
-                "state": _strong(jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]]))}
+        return self._placed({"z": jnp.asarray(d["z"], self.pr.dtype),
+                             "state": _strong(jax.tree.unflatten(treedef, [jnp.asarray(v) for v in d["leaves"]]))})
 
 
 def _strong(tree):
