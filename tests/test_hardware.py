@@ -408,8 +408,9 @@ def _worker(tmp_path, name, *extra):
 @pytest.mark.skipif(not _cpu_has_fma(), reason="needs an x86-64 CPU with FMA (the bits then depend on the code's shape)")
 def test_negative_control_without_whole_vectors_the_batch_changes_last_bits(hw_sweeps, tmp_path):
     """Why the montecarlo programs run whole vectors (programs.py): with XLA:CPU's fused
-    multiply-adds on, 8 robots per device (half an AVX-512 vector) give other last float32 bits
-    than the same samples in the chunks above. (2048 robots per device in one block, past XLA's
+    multiply-adds on, 8 robots per device (half an AVX-512 vector; on an AVX2 host, a full
+    vector, and still other bits: measured on an AMD Zen 3 host, 2026-12-22) give other last
+    float32 bits than the same samples in the chunks above. (2048 robots per device in one block, past XLA's
     one-function threshold, used to as well: up to 3430 of 4096 samples differed. Since a control
     period's integration steps are a loop of their own they agree with blocks of 256, measured
     over all 2048 samples, so that is no longer a negative control.) Without FMAs
