@@ -27,16 +27,16 @@ class _Optax:
         z = jnp.asarray(z0, self.pr.dtype)
         return self._placed({"z": z, "state": _strong(self.opt.init(z))})
 
-    def _placed(self, st):
-        """z and the optimiser's state replicated over the devices where the robots are split
-        over them, as the step returns them: a jitted step fed its own outputs after arrays of
+    def _placed(self, tree):
+        """`tree` (z, the optimiser's state) replicated over the devices where the robots are
+        split over them, as the step returns them: a jitted step fed its own outputs after arrays of
         another placement would compile a second time (shardings are part of its cache key):
         19 s of a 3-iteration realistic tune, 85 s before the substep loop (measured 2026-12-22)."""
         if not self.pr.robots_split:
-            return st
+            return tree
         from jax.sharding import NamedSharding, PartitionSpec
 
-        return jax.device_put(st, NamedSharding(self.pr.mesh, PartitionSpec()))
+        return jax.device_put(tree, NamedSharding(self.pr.mesh, PartitionSpec()))
 
     def warmup(self, st):
         jax.block_until_ready(self._step(st["z"], st["state"]))
@@ -46,7 +46,7 @@ class _Optax:
         z, state, v, gn, evals = self._step(z0, st["state"])
         jax.block_until_ready(z)
         if not _finite(z):  # never let a non-finite point through; restart the optimiser's memory
-            z, state = z0, self._placed({"s": _strong(self.opt.init(z0))})["s"]
+            z, state = z0, self._placed(_strong(self.opt.init(z0)))
         # the loss and gradient are those at the point before the update
         return {"z": z, "state": _strong(state)}, dict(
             z=np.asarray(z0), loss=float(v), grad_norm=float(gn), done=False,

@@ -207,9 +207,7 @@ def _hardware_substeps(cfg: RolloutConfig, plant, nominal, disturbance, consts, 
             motor = (jnp.maximum(jnp.abs(volts[0]), jnp.abs(volts[1])), jnp.maximum(*amps), cut_sq)
         else:
             accel = _plant_accel(cfg, plant, disturbance, cmd, consts)
-        xn, acc = step_and_accel(accel, tj, xj, dt)
-        nj, rj = _contact(kc, disturbance, tj, xj, acc)  # as in the ideal path (rollout)
-        return xn, nj, rj, motor
+        return _step_and_contact(step_and_accel, kc, disturbance, accel, tj, xj, dt) + (motor,)
 
     acc0 = (None, None, max_v, max_i, max_id, undelivered_sq)
     xn, acc = _over_substeps(cfg, substep, lambda c, o: _fold_substep(hw, S, c, o), x, acc0, t, per_step, driven)
@@ -280,6 +278,14 @@ def _motor_accel(consts, hw, disturbance: Disturbance, volts, driven=None):
         return dyn.accel_fast(consts, x.alpha, x.omega, x.v, x.alpha_dot, uf, disturbance.force(t))
 
     return accel
+
+
+def _step_and_contact(step_and_accel, kc, disturbance: Disturbance, accel, t, x: State, dt):
+    """(state after one integration step of dt from x at t, smaller normal force [N], squared
+    friction ratio): the wheel contact at the start of every integration step, from the
+    accelerations the step computed there (docs/model.md, "Wheel contact")."""
+    xn, acc = step_and_accel(accel, t, x, dt)
+    return (xn,) + _contact(kc, disturbance, t, x, acc)
 
 
 def _contact(kc, disturbance: Disturbance, t, x: State, acc):
@@ -398,10 +404,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             accel = _plant_accel(cfg, plant, disturbance, u, consts)
 
             def substep(xj, tj, cmd, drv):
-                xn, acc = step_and_accel(accel, tj, xj, cfg.dt)
-                # Wheel contact at the start of every integration step, from the accelerations the
-                # step computed there (docs/model.md, "Wheel contact").
-                return (xn,) + _contact(kc, disturbance, tj, xj, acc) + (None,)
+                return _step_and_contact(step_and_accel, kc, disturbance, accel, tj, xj, cfg.dt) + (None,)
 
             acc0 = (None,) * 6
             xn, acc = _over_substeps(cfg, substep, lambda c, o: _fold_substep(None, cfg.substeps, c, o), x, acc0, t,
@@ -554,8 +557,9 @@ def _segmented_scan(rows_from, step, carry, steps: int, checkpoint: int, remat_s
     good one, so that no remainder segment is compiled as a second copy of the step).
     checkpoint >= 1: every step is rematerialized under `jax.checkpoint` (reverse mode keeps a
     step's carry, not its hundreds of intermediates), unless `remat_steps` is False (a step of
-    several integration steps rematerializes its parts itself: `rollout`); checkpoint k > 1 also makes each segment of
-    k steps a `jax.checkpoint`, whose boundary carries alone are kept across the horizon (its
+    several integration steps rematerializes its parts itself: `rollout`); checkpoint k > 1
+    also makes each segment of k steps a `jax.checkpoint`, whose boundary carries alone are
+    kept across the horizon (its
     reference table is computed outside that checkpoint: kept, not recomputed, in the backward
     pass). Same forward values in every case.
     """
