@@ -252,7 +252,7 @@ def _over_substeps(cfg: RolloutConfig, substep, fold, x, acc, t, per_step, drive
     zero = jnp.zeros_like(x.alpha)
     acc = (zero + jnp.finfo(zero.dtype).max, zero - jnp.inf) + tuple(acc[2:])
     driven = None if driven[0] is None else jnp.stack(driven)
-    if cfg.checkpoint:
+    if cfg.remat_parts:
         substep = jax.checkpoint(substep, prevent_cse=False)  # inside a scan: safe (JAX docs)
 
     def body(c, xs):
@@ -390,13 +390,9 @@ def rollout(cfg: RolloutConfig, data: SetupData):
             u = tuple(materialize(jnp.asarray(ui, dtype)) for ui in out.command)
             return u, out, est_state, meas, rates
 
-        if cfg.checkpoint and cfg.substeps > 1:
-            # Several integration steps per control period: the law and each integration step
-            # are rematerialized apart (the steps in `_over_substeps`), and the period as a whole
-            # is not (`_segmented_scan`), so reverse mode evaluates the integration steps twice
-            # rather than three times. Per-step rematerialization of the whole period measured
-            # 4.3 times the forward pass against 3.7 this way (2026-12-22); at one step per
-            # period the whole step's rematerialization is the faster (3.3 against 4.9).
+        if cfg.remat_parts:
+            # the law and each integration step (in `_over_substeps`) are rematerialized apart,
+            # the period as a whole not (`_segmented_scan`): why in RolloutConfig.remat_parts
             control_law = jax.checkpoint(control_law, prevent_cse=False)
         u, out, est_state, meas, rates = control_law(x, k, ref, carry.hw.estimator if hwc.sensors else None,
                                                      carry.controller)
@@ -539,7 +535,7 @@ def rollout(cfg: RolloutConfig, data: SetupData):
         final, recs = jax.lax.scan(block, carry0, None, length=n_rec // per)
         return final, jax.tree.map(lambda a: a.reshape((n_rec,) + a.shape[2:]), recs)
     return _segmented_scan(rows_from, control_step, carry0, cfg.steps, cfg.checkpoint,
-                           remat_steps=cfg.substeps == 1), None
+                           remat_steps=not cfg.remat_parts), None
 
 
 def _estimator_start(consts, x0: State, hw, hw_nom):
