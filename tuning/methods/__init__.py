@@ -10,7 +10,10 @@ METHODS = ("lm", "trf", "lbfgs", "adam", "cmaes")
 # (benchmarks/tuning_vs_cmaes.py, 2-core CPU; docs/tuning.md): on the nominal figure eight the
 # bounded trust region (its optimum has most gains on the box's edge, which TRF steps onto while
 # LM crawls along tanh's slope); on cvar over 64 robots with 12 box corners Adam with a learning
-# rate of 0.3 (L-BFGS and LM stop in local minima above CMA-ES's best).
+# rate of 0.3 (on the Intel host; LM stops above CMA-ES's best). On the AMD host Adam fails that
+# benchmark problem and L-BFGS reaches it, but L-BFGS stalls on the realistic problem that the
+# shipped gains come from, where Adam works: Adam stays (docs/tuning.md, "Adam stays the robust
+# default").
 DEFAULTS = {"nominal": "trf", "mean": "adam", "cvar": "adam"}
 
 
