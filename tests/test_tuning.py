@@ -565,3 +565,37 @@ def test_the_loss_charges_torque_the_motors_could_not_give():
     assert float(robot_loss(m, 100, 1.0, w)) == pytest.approx(w.torque_excess * 2.0 / 100)
     assert float(robot_loss(m, 100, 1.0, w)) == float(robot_loss(zero._replace(sum_sq_torque_excess=jnp.asarray(2.0)),
                                                                  100, 1.0, w))
+
+
+def test_no_progress_hint_only_when_the_start_stays_best():
+    from twsbr_jax.tuning.command import no_progress_hint
+
+    stuck = {"best_iteration": 0, "start_val": 3.96e-4}
+    hint = no_progress_hint(stuck, "adam")
+    assert hint.startswith("twsbr tune: warning:") and "lbfgs" in hint and "--lr" in hint and "\n" not in hint
+    assert "adam" not in hint.split("--method")[1]  # it suggests the other methods
+    assert "--lr" not in no_progress_hint(stuck, "lbfgs")  # a learning rate only where there is one
+    # negative control: a run whose best point is not its start gets no warning
+    assert no_progress_hint({"best_iteration": 3, "start_val": 3.96e-4}, "adam") is None
+
+
+@pytest.mark.slow
+def test_cli_tune_warns_when_no_point_beats_the_start(tmp_path, capsys):
+    """Adam at a learning rate of 30 (every gain scaled by e^30 in its first step) finds nothing
+    better than the start on the set-point problem: the run ends normally, writes the start
+    gains, and says so on stderr. Negative control: the default learning rate improves on the
+    same problem in 3 iterations (best at 3, validation cost 4.27e-4 -> 2.23e-4 when written) and
+    prints no warning."""
+    from twsbr_jax.cli.main import main
+
+    base = ["tune", "--scenario", "setpoint", "--duration", "2", "--method", "adam", "--iterations", "3",
+            "--patience", "2", "--no-plots", "--no-progress"]
+    assert main(base + ["--lr", "30", "--out", str(tmp_path / "stuck")]) == 0
+    err = capsys.readouterr().err
+    assert "twsbr tune: warning: no point better than the start" in err, err
+    hist = json.loads((tmp_path / "stuck" / "history.json").read_text())
+    assert hist["summary"]["best_iteration"] == 0
+    assert main(base + ["--lr", "0.3", "--out", str(tmp_path / "ok")]) == 0
+    err = capsys.readouterr().err
+    assert "warning" not in err, err
+    assert json.loads((tmp_path / "ok" / "history.json").read_text())["summary"]["best_iteration"] > 0

@@ -75,6 +75,20 @@ def _mm(v) -> str:
     return "n/a (the run ends before the settle time)" if v is None else f"{v * 1e3:.3f} mm"
 
 
+def no_progress_hint(summary: dict, method: str) -> str | None:
+    """The warning for a run whose best point on the validation cost is its start (the gains it
+    writes are the start gains), else None. Measured case: Adam at its default learning rate on
+    the cvar benchmark problem on an AVX2 host, whose first step raised the cost 200-fold and
+    which never came back, where L-BFGS reached CMA-ES's best (docs/tuning.md)."""
+    if summary["best_iteration"] != 0:
+        return None
+    others = [m for m in ("adam", "lbfgs", "cmaes") if m != method]
+    lower_lr = " or a lower --lr" if method == "adam" else ""
+    return (f"twsbr tune: warning: no point better than the start on the validation cost "
+            f"({summary['start_val']:.4g}); gains.json holds the start gains. "
+            f"Another --method ({', '.join(others)}){lower_lr} may get further")
+
+
 def _simulate(args, opts, gains, switching):
     from twsbr_jax.sim.simulate import simulate
 
@@ -240,6 +254,9 @@ def run(args) -> int:
     print(f"validation cost {s['start_val']:.4g} -> {s['tuned_val']:.4g} ({s['val_ratio']:.3g}x lower) "
           f"after {s['iterations']} iterations ({s['stopped']}), best at {s['best_iteration']}, "
           f"{s['total_wall_s']:.1f} s")
+    hint = no_progress_hint(s, args.method)
+    if hint:
+        print(hint, file=sys.stderr)
     settle = f"after {problem.cfg.settle_time:g} s"
     for sw in sims:
         ps = s[f"plant_{sw}"]
