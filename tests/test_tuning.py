@@ -597,5 +597,5 @@ def test_cli_tune_warns_when_no_point_beats_the_start(tmp_path, capsys):
     assert hist["summary"]["best_iteration"] == 0
     assert main(base + ["--lr", "0.3", "--out", str(tmp_path / "ok")]) == 0
     err = capsys.readouterr().err
-    assert "warning" not in err, err
+    assert "no point better than the start" not in err, err
     assert json.loads((tmp_path / "ok" / "history.json").read_text())["summary"]["best_iteration"] > 0

@@ -82,7 +82,9 @@ def no_progress_hint(summary: dict, method: str) -> str | None:
     which never came back, where L-BFGS reached CMA-ES's best (docs/tuning.md)."""
     if summary["best_iteration"] != 0:
         return None
-    others = [m for m in ("adam", "lbfgs", "cmaes") if m != method]
+    from .methods import METHODS
+
+    others = [m for m in METHODS if m != method]
     lower_lr = " or a lower --lr" if method == "adam" else ""
     return (f"twsbr tune: warning: no point better than the start on the validation cost "
             f"({summary['start_val']:.4g}); gains.json holds the start gains. "

@@ -102,9 +102,10 @@ class RolloutConfig:
         """Reverse mode rematerializes a control period's parts (the control law, and each
         integration step inside `_over_substeps`) instead of the period as a whole: with
         checkpointing on and several integration steps per period. The integration steps are then
-        evaluated twice in reverse mode rather than three times (4.3 -> 3.7 times the forward
-        pass); at one step per period the whole step's rematerialization is the faster (3.3
-        against 4.9; docs/performance.md, "A control period's integration steps")."""
+        evaluated twice in reverse mode rather than three times (value_and_grad 4.32 -> 3.55 times
+        the forward pass on the realistic profile); at one step per period the whole step's
+        rematerialization is the faster (3.34 against 4.93; docs/performance.md, "A control
+        period's integration steps")."""
         return bool(self.checkpoint) and self.substeps > 1
 
     @property
