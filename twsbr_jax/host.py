@@ -19,6 +19,13 @@ What it sets (only where the user has not set the same flag in XLA_FLAGS):
   every rollout loop of up to some 500 robots per device is compiled that way (same results up to
   rounding; measured 1.7x faster forward at 256 robots, 4 to 8x faster one-robot forward,
   Jacobian and gradient for tuning). The option only exists on the CPU backend.
+  The same flag carries `xla_cpu_disable_loop_unrolling`: LLVM's unrolling of the loops XLA emits
+  was a third of XLA's own compile of a gradient. Measured on the AMD host (2026-12-22, the
+  bench's value_and_grad of the tuning loss, 256 robots x 2000 steps, trace + lower + compile):
+  7.15 -> 5.08 s (checkpoint 1), 9.51 -> 6.09 s (segments of 25), 9.78 -> 7.93 s (no
+  checkpointing), 11.87 -> 10.94 s (realistic profile); the bench's forward pass ran at the same
+  speed (48-53 M robot-steps/s either way) with every robot's metrics the same bit for bit, and
+  gradients moved at float32 rounding (1.5e-7 relative), the order of the sums over robots.
 - `--xla_cpu_prefer_vector_width=512` on an x86-64 CPU with AVX-512 (`avx512f` in
   /proc/cpuinfo): XLA:CPU's LLVM then vectorizes the batch axis 16 float32 lanes wide instead of
   8. Measured in separate processes, each beside the same work in hand-vectorized C
@@ -71,7 +78,8 @@ def xla_flags(existing: str = "", devices: int | None = None) -> str:
     if not any(_DEVICE_FLAG in f for f in flags):
         flags.append(f"--{_DEVICE_FLAG}={devices or usable_cores()}")
     if not any(_BACKEND_FLAG in f for f in flags):
-        flags.append(f"--{_BACKEND_FLAG}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}")
+        flags.append(f"--{_BACKEND_FLAG}=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES},"
+                     "xla_cpu_disable_loop_unrolling")
     if not any(_WIDTH_FLAG in f for f in flags) and has_avx512():
         flags.append(f"--{_WIDTH_FLAG}=512")  # 16 float32 lanes: the width the CPU has
     return " ".join(flags)
