@@ -406,22 +406,28 @@ def _worker(tmp_path, name, *extra):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not _cpu_has_fma(), reason="needs an x86-64 CPU with FMA (the bits then depend on the code's shape)")
-def test_negative_control_without_whole_vectors_the_batch_changes_last_bits(hw_sweeps, tmp_path):
+def test_negative_control_without_whole_vectors_the_batch_changes_last_bits(tmp_path):
     """Why the montecarlo programs run whole vectors (programs.py): with XLA:CPU's fused
-    multiply-adds on, 8 robots per device (half an AVX-512 vector; on an AVX2 host, a full
-    vector, and still other bits: measured on an AMD Zen 3 host, 2026-12-22) give other last
-    float32 bits than the same samples in the chunks above. (2048 robots per device in one block, past XLA's
-    one-function threshold, used to as well: up to 3430 of 4096 samples differed. Since a control
-    period's integration steps are a loop of their own they agree with blocks of 256, measured
-    over all 2048 samples, so that is no longer a negative control.) Without FMAs
+    multiply-adds and its loop unrolling on (configure()'s flags until 2026-12-22), 8 robots per
+    device (half an AVX-512 vector; on an AVX2 host a full vector, and still other bits: AMD Zen 3
+    host, 2026-12-22) give other last float32 bits than the same samples at 16 robots per device,
+    so the checks of chunk sizes and device counts above can fail. Both sides run in that
+    setting here (the chunks above run in the current one). With loop unrolling off, as
+    configure() sets it now, the same two runs agreed on the AMD host (all 33 float fields), so
+    it is the unrolled loops' code shape, as LLVM contracts FMAs in it, that the blocks guard
+    against; the blocks stay for hosts where other code shapes differ. (2048 robots per device
+    in one block, past XLA's one-function threshold, used to differ as well: up to 3430 of 4096
+    samples. Since a control period's integration steps are a loop of their own they agree
+    with blocks of 256, measured over all 2048 samples.) Without FMAs
     (`--xla_cpu_max_isa=AVX`) no batch shape changed a bit (measured before the blocks existed:
     docs/montecarlo.md, "Reproducibility")."""
-    _, runs = hw_sweeps
-    ref = runs[32].samples
-    keys = [k for k in ref if np.issubdtype(ref[k].dtype, np.floating)]
-    half_vector = _worker(tmp_path, "half", "--devices", 2, "--samples", 32, "--chunk", 16, "--min-local", 8)
-    differ = [k for k in keys if not np.array_equal(half_vector[k], ref[k][:len(half_vector[k])], equal_nan=True)]
-    assert differ, "8 robots per device agreed: whole vectors are not what makes them agree"
+    unrolling_on = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=20000000"
+    whole = _worker(tmp_path, "whole", "--devices", 2, "--samples", 32, "--chunk", 32, f"--xla-flags={unrolling_on}")
+    half_vector = _worker(tmp_path, "half", "--devices", 2, "--samples", 32, "--chunk", 16, "--min-local", 8,
+                          f"--xla-flags={unrolling_on}")
+    keys = [k for k in whole.files if np.issubdtype(whole[k].dtype, np.floating)]
+    differ = [k for k in keys if not np.array_equal(half_vector[k], whole[k][:len(half_vector[k])], equal_nan=True)]
+    assert differ, "8 robots per device agreed with loop unrolling on: whole vectors are not what makes them agree"
 
 
 @pytest.mark.slow
