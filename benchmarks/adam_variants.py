@@ -16,6 +16,11 @@ line's `tune --objective cvar --hardware realistic --uncertainty 0.2 --samples 6
 128 --seed 0` with the variant in place of Adam (patience 30). Prints, per variant, the best
 validation cost, its wall time and the first training losses. 1-3 minutes per variant.
 
+docs/tuning.md's figures were measured with XLA's loop unrolling on, as `configure()` set it
+before 2026-12-22; `XLA_FLAGS=--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=20000000`
+reproduces them. With the current flags the paths move at rounding level and so end elsewhere
+(`backtrack:1`: 6.01e-5 instead of 4.57e-5; `adam`: the same early stop at 3.961e-4).
+
 The variants replace `make_method` in `tuning.optimize` for the length of their run (the
 package has no seam for a method from outside, and these are not worth one).
 """
@@ -49,10 +54,9 @@ class _Variant(first_order.Adam):
     def __init__(self, problem, iterations, lr=0.3, clip=1.0, warmup=0, recover=None):
         sched = (optax.warmup_cosine_decay_schedule(0.0, lr, warmup, max(iterations, 1), end_value=0.05 * lr)
                  if warmup else optax.cosine_decay_schedule(lr, max(iterations, 1), alpha=0.05))
-        opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched)),
-                                    max_consecutive_errors=1_000_000)
         self._vg = problem.loss_value_and_grad
-        first_order._Optax.__init__(self, problem, opt, ("adam-variant", iterations, lr, clip, warmup))
+        first_order._Optax.__init__(self, problem, self.optimizer(sched, clip),
+                                    ("adam-variant", iterations, lr, clip, warmup))
         self.recover, self.scale, self.accepted = recover, 1.0, None  # accepted: (z, training loss)
 
     def update(self, z, state, scale):
@@ -86,11 +90,9 @@ def _adam_replaced_by(kind: str, arg: float):
     original = optimize.make_method
 
     def make(name, problem, iterations, seed=0, **kw):
-        if name != "adam":
+        if name != "adam" or kind == "adam":
             return original(name, problem, iterations, seed=seed, **kw)
         lr = kw.get("lr", 0.3)
-        if kind == "adam":
-            return first_order.Adam(problem, iterations, lr=lr)
         if kind == "warmup":
             return _Variant(problem, iterations, lr=lr, warmup=int(arg))
         return _Variant(problem, iterations, lr=lr, recover=float(arg))

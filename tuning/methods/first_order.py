@@ -75,11 +75,17 @@ class Adam(_Optax):
         import optax
 
         sched = optax.cosine_decay_schedule(lr, max(iterations, 1), alpha=0.05)
-        opt = optax.apply_if_finite(
-            optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched)), max_consecutive_errors=1_000_000
-        )
         self._vg = problem.loss_value_and_grad
-        super().__init__(problem, opt, ("adam", iterations, lr, clip))
+        super().__init__(problem, self.optimizer(sched, clip), ("adam", iterations, lr, clip))
+
+    @staticmethod
+    def optimizer(schedule, clip: float):
+        """Adam at `schedule` after global-norm clipping; a non-finite gradient skips the update."""
+        import optax
+
+        return optax.apply_if_finite(
+            optax.chain(optax.clip_by_global_norm(clip), optax.adam(schedule)), max_consecutive_errors=1_000_000
+        )
 
     def update(self, z, state):
         import optax
