@@ -80,7 +80,11 @@ def init(x0: State, rates: tuple, tilt_error=0.0) -> EstimatorState:
     """The estimator before step 0: x0's pose, its tilt plus `tilt_error` [rad] (a settled
     filter's, `steady_tilt_error`), the encoders at zero (they count from the start) and wheel
     rates `rates`."""
-    zero = jnp.zeros_like(x0.s)
+    # A zero that is batched like x0 and carries its tangent (a select: NaN-safe, unlike 0 * x0.s),
+    # so that a rollout's carry starts as it will be after one step: the encoder angles depend on
+    # the robot and the gains from step 1 on, and a zeros_like start made JAX's batching and
+    # differentiation of the scan process its body twice (docs/performance.md).
+    zero = jnp.where(False, x0.s, 0.0)
     return EstimatorState(x0.alpha + tilt_error, zero, zero, rates[0], rates[1], x0.X, x0.Y, x0.s, x0.theta)
 
 

@@ -248,8 +248,10 @@ def _over_substeps(cfg: RolloutConfig, substep, fold, x, acc, t, per_step, drive
     # t_j - t as python's j * dt, so that t_j is the float the unrolled steps computed.
     offsets = jnp.asarray([j * dt for j in range(S)], jnp.result_type(t))
     commands = tuple(jnp.stack(c) for c in zip(*per_step))
-    # A loop carry needs values: the smallest normal force from +max, the largest ratio from -inf.
-    zero = jnp.zeros_like(x.alpha)
+    # A loop carry needs values: the smallest normal force from +max, the largest ratio from -inf;
+    # their zero is batched like x and carries its tangent (a select), as they will after one
+    # substep, so that the inner scan is batched and differentiated in one pass, not two.
+    zero = jnp.where(False, x.alpha, 0.0)
     acc = (zero + jnp.finfo(zero.dtype).max, zero - jnp.inf) + tuple(acc[2:])
     driven = None if driven[0] is None else jnp.stack(driven)
     if cfg.remat_parts:
