@@ -110,6 +110,7 @@ def test_one_rule_for_the_uncertainty_spread(tmp_path, capsys):
     assert fraction("0.99") == 0.99 and UncertaintySpec.default(0.99).param_fields  # just below the rule
 
 
+@pytest.mark.slow  # the fast tier's 3-minute budget: 25 s on a 2 GHz host, three tuning problems
 def test_tune_draws_its_robots_from_the_uncertainty_file(tmp_path):
     """tune --uncertainty-file: the training and held-out robots come from the file's box (here
     the wheel radius at +-2 %, the rest at the default +-20 %)."""

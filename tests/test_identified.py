@@ -117,6 +117,7 @@ def test_montecarlo_identified_draws_the_identified_box(tmp_path, capsys):
     assert "keeps the preset's value" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # the fast tier's 3-minute budget: 13.5 s on a 2 GHz host
 def test_tuning_problem_on_the_identified_robot(tmp_path):
     from types import SimpleNamespace
 
