@@ -1,8 +1,6 @@
 """Commands fail before the work, with one line and exit status 2, and a run that failed is not
 reported as a success (issue: fail before the work, never report a failed run as perfect)."""
 
-import re
-
 import pytest
 
 from twsbr_jax.cli.main import main
@@ -12,16 +10,17 @@ COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 
 
 def _is_eager_op(fun_name) -> bool:
-    """A one-operation program that eager jax.numpy compiles (`jit(multiply)`), or the project's
-    own elementwise sin and cos (`backend.sin_cos` on numbers): arithmetic on the options'
-    numbers, not the work of the run (the rollouts, the sweep, the tuner)."""
-    import jax
-
+    """A one-operation program that eager jax.numpy compiles (`jit(multiply)`), the project's
+    own elementwise sin and cos (`backend.sin_cos` on numbers), or the robot's start on its
+    reference (`sim.setup.initial_state`, one program in place of the sixty single operations it
+    was): arithmetic on the options' numbers, not the work of the run (the rollouts, the sweep,
+    the tuner)."""
     from twsbr_jax.backend import sin_cos_polynomial
+    from twsbr_jax.benchmarks.compile_count import is_single_operation
+    from twsbr_jax.sim import setup
 
-    m = re.fullmatch(r"jit\((\w+)\)", fun_name or "")
-    return bool(m) and (hasattr(jax.numpy, m.group(1)) or hasattr(jax.lax, m.group(1))
-                        or m.group(1) == sin_cos_polynomial.__name__)
+    own = {f"jit({f.__name__})" for f in (sin_cos_polynomial, setup._initial_state)}
+    return is_single_operation(fun_name) or fun_name in own
 
 
 def _run(argv, capsys):

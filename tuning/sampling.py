@@ -17,10 +17,12 @@ see other noise.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import twsbr_jax as tw
 from twsbr_jax.montecarlo import uncertainty as unc
@@ -67,12 +69,30 @@ def sample_robots(plant: tw.Params, spread, seed: int, ids, dtype=jnp.float32, n
         hardware: the run's `HardwareData` (the centre of hardware spreads); needed when the
             spec has any, then each robot carries its drawn `hardware`.
     """
-    ids = jnp.asarray(ids, jnp.uint32)
+    ids = np.asarray(ids, np.uint32).reshape(-1)
     spec = as_spec(spread)
     if spec.hardware and hardware is None:
         raise ValueError(f"hardware spreads {list(spec.hardware_fields)} need the run's hardware")
     plant_c = cast_floats(plant, dtype)
     hw_c = cast_floats(hardware, dtype) if spec.hardware else None
+    # Fixed blocks of ids (the last one padded with repeats of its first id, dropped after): one
+    # compiled draw for every batch size, where drawing op by op compiled some eighty single
+    # operations for each new batch size (the training, corner and held-out batches differ).
+    n = len(ids)
+    padded = np.concatenate([ids, np.full(-n % DRAW_BLOCK, ids[0] if n else 0, np.uint32)])
+    seed = np.uint32(seed)
+    blocks = [_draw_block(spec, noise, sensors, plant_c, hw_c, seed, padded[i:i + DRAW_BLOCK])
+              for i in range(0, len(padded), DRAW_BLOCK)]
+    return jax.tree.map(lambda *b: jnp.concatenate(b)[:n], *blocks)
+
+
+# Robots drawn per compiled call of `sample_robots`.
+DRAW_BLOCK = 64
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _draw_block(spec: unc.UncertaintySpec, noise: bool, sensors: bool, plant_c, hw_c, seed, ids) -> Robots:
+    dtype = jnp.result_type(jax.tree.leaves(plant_c)[0])
     x0 = tw.State(*([jnp.zeros((), dtype)] * 8))
     base = tw.Disturbance()
 

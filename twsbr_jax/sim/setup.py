@@ -10,6 +10,7 @@ nothing else re-spreads them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -276,11 +277,26 @@ def require_dtype(dtype) -> None:
         raise ValueError(f"dtype {dtype!r} must be float32 or float64")
 
 
+class _ReferenceOptions(NamedTuple):
+    """What `reference_sample` reads of a RolloutConfig (a smaller static key than the config)."""
+
+    mode: str
+    lean_feedforward: bool
+
+
 def initial_state(cfg: RolloutConfig, nominal: Params, reference, alpha0=0.0, dtype=jnp.float32) -> State:
     """The robot on its reference at t = 0 (pose, speeds, feed-forward lean), tilted by alpha0."""
+    return _initial_state(_ReferenceOptions(cfg.mode, cfg.lean_feedforward), nominal, reference, alpha0, jnp.dtype(dtype))
+
+
+# One compiled program: run op by op, the reference's nested derivatives and the lean's Newton
+# solve were some sixty single-operation compiles per process (about 2.5 s of `twsbr simulate`'s
+# 11 s; docs/performance.md, "Eager operations compile too"). Same values, bit for bit (tests).
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _initial_state(options: _ReferenceOptions, nominal: Params, reference, alpha0, dtype) -> State:
     t0 = jnp.zeros((), dtype)
     px, py = reference.start()
-    ref = reference_sample(cfg, nominal, reference, t0, (t0, t0 + px, t0 + py))
+    ref = reference_sample(options, nominal, reference, t0, (t0, t0 + px, t0 + py))
     return State(
         X=ref.X,
         Y=ref.Y,
