@@ -470,3 +470,8 @@ def test_tuning_robots_are_the_monte_carlo_robots_bit_for_bit():
     sweep = mc.run_sweep(experiment(0.01, spec=spec), DRAW_BLOCK + 6, SEED, progress=False).samples
     assert sweep["inertia_redraws"].max() > 0  # the redraws are exercised
     assert_tuning_robots_are_the_sweeps(sweep, spec, SEED)
+    # No ids (a tuning problem whose training robots are all corners): an empty batch.
+    from twsbr_jax.tuning.sampling import sample_robots
+
+    empty = sample_robots(Params.paper(), spec, SEED, np.arange(0))
+    assert {np.shape(a) for a in jax.tree.leaves(empty)} == {(0,)}

@@ -79,7 +79,8 @@ def sample_robots(plant: tw.Params, spread, seed: int, ids, dtype=jnp.float32, n
     # compiled draw for every batch size, where drawing op by op compiled some eighty single
     # operations for each new batch size (the training, corner and held-out batches differ).
     n = len(ids)
-    padded = np.concatenate([ids, np.full(-n % DRAW_BLOCK, ids[0] if n else 0, np.uint32)])
+    pad = -n % DRAW_BLOCK if n else DRAW_BLOCK  # no ids (every training robot a corner): one block, all dropped
+    padded = np.concatenate([ids, np.full(pad, ids[0] if n else 0, np.uint32)])
     seed = np.uint32(seed)
     blocks = [_draw_block(spec, noise, sensors, plant_c, hw_c, seed, padded[i:i + DRAW_BLOCK])
               for i in range(0, len(padded), DRAW_BLOCK)]
