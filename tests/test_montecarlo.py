@@ -475,3 +475,6 @@ def test_tuning_robots_are_the_monte_carlo_robots_bit_for_bit():
 
     empty = sample_robots(Params.paper(), spec, SEED, np.arange(0))
     assert {np.shape(a) for a in jax.tree.leaves(empty)} == {(0,)}
+    # A field given as a Python int is drawn in the simulation's dtype, not as an int.
+    robots = sample_robots(Params.paper().replace(body_mass=2), spec, SEED, np.arange(3))
+    assert robots.plant.body_mass.dtype == jnp.float32 and np.unique(robots.plant.body_mass).size == 3

@@ -60,7 +60,8 @@ def sample_robots(plant: tw.Params, spread, seed: int, ids, dtype=jnp.float32, n
         plant: the centre of the distribution (the nominal robot).
         spread: an `UncertaintySpec` (its params and hardware spreads are drawn), or a float: the
             relative half-width of the default uniform spread (0.2 = +-20 %).
-        seed: the study's seed; ids: sample ids (int array).
+        seed: the study's seed; ids: sample ids (a concrete int array: the draws run in blocks
+            of DRAW_BLOCK ids, so this is not called inside a trace).
         dtype: float dtype of the leaves.
         noise: whether the run has measurement noise: then each robot gets its sample's noise
             seed (else `noise_seed` is None and nothing per robot is added to the program).
@@ -82,7 +83,7 @@ def sample_robots(plant: tw.Params, spread, seed: int, ids, dtype=jnp.float32, n
     pad = -n % DRAW_BLOCK if n else DRAW_BLOCK  # no ids (every training robot a corner): one block, all dropped
     padded = np.concatenate([ids, np.full(pad, ids[0] if n else 0, np.uint32)])
     seed = np.uint32(seed)
-    blocks = [_draw_block(spec, noise, sensors, plant_c, hw_c, seed, padded[i:i + DRAW_BLOCK])
+    blocks = [_draw_block(spec, noise, sensors, jnp.dtype(dtype), plant_c, hw_c, seed, padded[i:i + DRAW_BLOCK])
               for i in range(0, len(padded), DRAW_BLOCK)]
     return jax.tree.map(lambda *b: jnp.concatenate(b)[:n], *blocks)
 
@@ -91,9 +92,9 @@ def sample_robots(plant: tw.Params, spread, seed: int, ids, dtype=jnp.float32, n
 DRAW_BLOCK = 64
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _draw_block(spec: unc.UncertaintySpec, noise: bool, sensors: bool, plant_c, hw_c, seed, ids) -> Robots:
-    dtype = jnp.result_type(jax.tree.leaves(plant_c)[0])
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _draw_block(spec: unc.UncertaintySpec, noise: bool, sensors: bool, dtype, plant_c, hw_c, seed, ids) -> Robots:
+    # dtype is the simulation's, not a leaf's: cast_floats leaves a Python int field an int.
     x0 = tw.State(*([jnp.zeros((), dtype)] * 8))
     base = tw.Disturbance()
 

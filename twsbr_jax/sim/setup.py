@@ -291,7 +291,8 @@ def initial_state(cfg: RolloutConfig, nominal: Params, reference, alpha0=0.0, dt
 
 # One compiled program: run op by op, the reference's nested derivatives and the lean's Newton
 # solve were some sixty single-operation compiles per process (about 2.5 s of `twsbr simulate`'s
-# 11 s; docs/performance.md, "Eager operations compile too"). Same values, bit for bit (tests).
+# 11 s; docs/performance.md, "Eager operations compile too"). The same values bit for bit, but for
+# one: the excite scenario's float32 lean at t = 0 moves by one ulp (fused multiply-adds).
 @functools.partial(jax.jit, static_argnums=(0, 4))
 def _initial_state(options: _ReferenceOptions, nominal: Params, reference, alpha0, dtype) -> State:
     t0 = jnp.zeros((), dtype)
