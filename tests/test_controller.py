@@ -412,3 +412,30 @@ def test_excite_reference_is_the_documented_motion():
     assert float(jnp.max(jnp.abs(rates))) <= ref.turn_rate * (1 + 1e-6) and float(jnp.min(rates)) < -0.5 * ref.turn_rate
     # Negative control: --ref-param changes it.
     assert scenario("excite", {"speed": 0.1}).reference.speed == 0.1
+
+
+@pytest.mark.slow  # 9 s: twelve starts compiled and twelve run op by op, per dtype
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_compiled_start_is_the_op_by_op_start(dtype, x64):
+    """`initial_state` is one compiled program (it was sixty single operations): every named
+    scenario's start, in both modes, equals the op-by-op start bit for bit, but one, documented:
+    the excite scenario's float32 lean at t = 0, where fused multiply-adds move it by one ulp."""
+    from twsbr_jax.scenarios.named import SCENARIOS, scenario
+    from twsbr_jax.sim.setup import initial_state
+
+    p = tw.Params.paper()
+    moved = []
+    for name in SCENARIOS:
+        for mode in ("underactuated", "fully-actuated"):
+            st = tw.make_setup(p, scenario(name).reference, mode=mode, duration=0.1, dtype=dtype)
+            args = (st.config, st.data.nominal, st.data.reference, 0.02, jnp.dtype(dtype))
+            compiled = np.array(initial_state(*args))
+            with jax.disable_jit():
+                eager = np.array(initial_state(*args))
+            assert compiled.dtype == eager.dtype == np.dtype(dtype)
+            if not np.array_equal(compiled, eager):
+                np.testing.assert_array_max_ulp(compiled, eager, maxulp=1)
+                moved.append((name, mode))
+            # non-vacuous: the start depends on the requested tilt
+            assert np.array(initial_state(*args[:3], 0.03, jnp.dtype(dtype)))[4] != compiled[4]
+    assert moved == ([("excite", "underactuated")] if dtype == "float32" else []), moved
