@@ -60,7 +60,7 @@ def main(argv: list[str]) -> int:
     for label, names in (("single operations", single), ("the command's programs", rest)):
         print(f"  {label}: {sum(counts[n] for n in names)} compiles, {sum(seconds[n] for n in names):.2f} s")
     print("  longest:")
-    for n in sorted(counts, key=lambda n: -seconds[n])[:int(__import__("os").environ.get("TOPN", 10))]:
+    for n in sorted(counts, key=lambda n: -seconds[n])[:10]:
         print(f"    {seconds[n]:6.2f} s  {counts[n]:3d} x {n}")
     return status
 

@@ -3,10 +3,8 @@ reported as a success (issue: fail before the work, never report a failed run as
 
 import pytest
 
+from twsbr_jax.benchmarks.compile_count import COMPILE_EVENT, is_single_operation
 from twsbr_jax.cli.main import main
-
-
-COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 
 
 def _is_eager_op(fun_name) -> bool:
@@ -16,7 +14,6 @@ def _is_eager_op(fun_name) -> bool:
     was): arithmetic on the options' numbers, not the work of the run (the rollouts, the sweep,
     the tuner)."""
     from twsbr_jax.backend import sin_cos_polynomial
-    from twsbr_jax.benchmarks.compile_count import is_single_operation
     from twsbr_jax.sim import setup
 
     own = {f"jit({f.__name__})" for f in (sin_cos_polynomial, setup._initial_state)}

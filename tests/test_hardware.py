@@ -384,17 +384,12 @@ def test_hardware_draws_are_bit_identical_across_chunk_sizes(hw_sweeps):
     assert exp.cfg.hardware.delay_slots == 2
 
 
-
 @pytest.mark.slow
 def test_tuning_robots_carry_the_monte_carlo_hardware_draws(hw_sweeps):
     """The tuner's robots with hardware spreads (delay, motor constants, gyro bias and noise
     density per robot) are the sweep's, every drawn field bit for bit (test_montecarlo.py has the
     plant-only case and the op-by-op draws that failed it)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_montecarlo import assert_tuning_robots_are_the_sweeps
+    from tests_mc_setup import assert_tuning_robots_are_the_sweeps  # on sys.path: the hw_sweeps fixture
 
     exp, runs = hw_sweeps
     assert_tuning_robots_are_the_sweeps(runs[32].samples, exp.spec, 5, hardware=exp.data.hardware, sensors=True)

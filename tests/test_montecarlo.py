@@ -23,7 +23,7 @@ from twsbr_jax.model.params import Params, field_names, validity_mask
 from twsbr_jax.sim.status import FAILURES, INVALID, OK
 
 sys.path.insert(0, str(Path(__file__).parent))
-from tests_mc_setup import experiment  # noqa: E402
+from tests_mc_setup import assert_tuning_robots_are_the_sweeps, experiment  # noqa: E402
 
 HERE = Path(__file__).parent
 SEED = 3
@@ -437,33 +437,12 @@ def test_a_sample_is_the_same_robot_in_float32_and_float64(x64):
     np.testing.assert_allclose(np.array(m64), np.array(m32), rtol=1e-6)
 
 
-
-def assert_tuning_robots_are_the_sweeps(sweep: dict, spec, seed: int, hardware=None, sensors: bool = False):
-    """Every Params field (and every drawn hardware field) of `tuning.sampling.sample_robots`'
-    batch of ids 0..n-1 equals the Monte Carlo sweep's sampled value, bit for bit; the
-    comparison's own negative control: one ulp of one robot's field is seen."""
-    from twsbr_jax.tuning.sampling import sample_robots
-
-    n = len(sweep["sample_id"])
-    robots = sample_robots(Params.paper(), spec, seed, np.arange(n), hardware=hardware, sensors=sensors)
-    drawn = {f: np.asarray(getattr(robots.plant, f)) for f in field_names()}
-    drawn.update({f"hardware_{f}": np.asarray(getattr(robots.hardware, f)) for f in spec.hardware_fields})
-    assert np.unique(drawn["body_mass"]).size == n  # non-vacuous: n different robots
-    for k, v in drawn.items():
-        assert v.shape == (n,) and v.dtype == sweep[k].dtype, k
-        np.testing.assert_array_equal(v, sweep[k], err_msg=k)
-    off = drawn["body_mass"].copy()
-    off[n - 1] = np.nextafter(off[n - 1], np.inf)
-    with pytest.raises(AssertionError):
-        np.testing.assert_array_equal(off, sweep["body_mass"])
-
-
 def test_tuning_robots_are_the_monte_carlo_robots_bit_for_bit():
     """Sample i of a seed is one robot for the tuner and for the Monte Carlo sweep, to the last
     bit: at +-30 % (many draws redrawn for possible inertias) over two draw blocks, the second
     padded. Both draw in one compiled program; drawn op by op, as the tuner did before
-    2026-12-24, XLA:CPU's fused multiply-adds are missing and 5 of these 70 robots differed in
-    the last bit (this test failed). The hardware fields: test_hardware.py."""
+    2026-12-24, XLA:CPU's fused multiply-adds are missing and 3 to 8 of these 70 robots per field
+    differed in the last bit (this test failed). The hardware fields: test_hardware.py."""
     from twsbr_jax.tuning.sampling import DRAW_BLOCK
 
     spec = unc.UncertaintySpec.default(0.3)

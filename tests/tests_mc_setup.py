@@ -1,4 +1,5 @@
-"""The small experiment shared by test_montecarlo.py and its subprocess helper (mc_worker.py)."""
+"""The small experiment shared by test_montecarlo.py, test_hardware.py and their subprocess helper
+(mc_worker.py), and the check that the tuner draws the sweep's robots."""
 
 from twsbr_jax import montecarlo as mc
 from twsbr_jax.model.params import Params
@@ -23,3 +24,27 @@ def hardware_experiment(duration: float = 0.5):
     sc = scenario("setpoint", None, duration)
     return mc.make_experiment(Params.paper(), sc.reference, duration=sc.duration, alpha0=sc.alpha0, name="setpoint",
                               hardware=hwm.realistic("paper"), spec=spec)
+
+
+def assert_tuning_robots_are_the_sweeps(sweep: dict, spec, seed: int, hardware=None, sensors: bool = False):
+    """Every Params field (and every drawn hardware field) of `tuning.sampling.sample_robots`'
+    batch of ids 0..n-1 equals the Monte Carlo sweep's sampled value, bit for bit; the
+    comparison's own negative control: one ulp of one robot's field is seen."""
+    import numpy as np
+    import pytest
+
+    from twsbr_jax.model.params import field_names
+    from twsbr_jax.tuning.sampling import sample_robots
+
+    n = len(sweep["sample_id"])
+    robots = sample_robots(Params.paper(), spec, seed, np.arange(n), hardware=hardware, sensors=sensors)
+    drawn = {f: np.asarray(getattr(robots.plant, f)) for f in field_names()}
+    drawn.update({f"hardware_{f}": np.asarray(getattr(robots.hardware, f)) for f in spec.hardware_fields})
+    assert np.unique(drawn["body_mass"]).size == n  # non-vacuous: n different robots
+    for k, v in drawn.items():
+        assert v.shape == (n,) and v.dtype == sweep[k].dtype, k
+        np.testing.assert_array_equal(v, sweep[k], err_msg=k)
+    off = drawn["body_mass"].copy()
+    off[n - 1] = np.nextafter(off[n - 1], np.inf)
+    with pytest.raises(AssertionError):
+        np.testing.assert_array_equal(off, sweep["body_mass"])
